@@ -47,10 +47,22 @@ APPROACH_STANDOFF_M = 0.8
 # approach keeps the vehicle's depth, so a floor target about 1 m below adds to the standoff.
 APPROACH_RANGE_M = 1.8
 NAV_STANDOFF_M = 1.0
-NAV_LEG_M = 4.0  # longest blind leg toward a navigation goal before re-estimating it
+NAV_LEG_M = 3.0  # longest leg toward a navigation goal before re-estimating it
+NAV_ARRIVED_M = 1.6  # range to a navigation landmark that counts as arrived
+# Docking: hover this far above a station's marker. A tower: stop this far short of the seen wall.
+DOCK_HEIGHT_M = 0.5
+NAV_SPEED = 0.5
 INSPECT_OFFSET_M = 1.5  # horizontal offset of the camera track from a pipe's axis
 INSPECT_HEIGHT_M = 0.4  # height above the pipe: a level camera sees it 15 deg down
-SCAN_CLEARANCE_M = 2.5  # distance kept from a hull while circling it
+SCAN_CLEARANCE_M = 2.5  # distance kept from a hull while circling it (waypoint fallback)
+# Hull-following scan: a camera ~2 m from the surface and ~1 m above the top sees the sides and the
+# deck inside a 30-degree cone at a few metres' range.
+SCAN_STANDOFF_M = 2.0
+# Following: horizontal distance kept behind the target; under a surface target, this depth (the
+# camera's 32-degree upper half-angle then sees it from atan(1/3) = 18 deg below).
+FOLLOW_DISTANCE_M = 3.0
+FOLLOW_SURFACE_DEPTH_M = 1.0
+SCAN_HEIGHT_M = 1.0
 LIFT_M = 0.3
 HOLD_AFTER_LIFT_S = 7.0  # the grasp criterion holds 5 s; a margin on top
 PLACE_HOLD_S = 7.0
@@ -322,15 +334,16 @@ def _plan(instruction: str, obs: dict[str, Any], advice: list[str], time_left: f
     lm = match_landmark(obj, lms)
     field = f"landmarks.{lm}" if lm else "target"
     acts = []
-    vis = (lms.get(lm) or {}).get("visible") if lm else t.get("visible")
-    if not vis:
+    src = (lms.get(lm) or {}) if lm else t
+    # A landmark seen before keeps a (fused) position while out of view: no search needed then.
+    if not src.get("visible") and src.get("position") is None:
       acts.append(
         _act(
           f"locate_{lm or 'target'}",
           f"the {' '.join(obj)} is in view",
           CAM_OK,
-          [_chk(f"{field}.visible", "is_true")],
-          60,
+          [_chk(f"{field}.position", "not_null")],
+          max(10.0, min(120.0, time_left - 30.0)),
         )
       )
     acts.append(
@@ -338,8 +351,8 @@ def _plan(instruction: str, obs: dict[str, Any], advice: list[str], time_left: f
         f"goto_{lm or 'target'}",
         f"the vehicle is at the {' '.join(obj)}",
         [_chk(f"{field}.position", "not_null")],
-        [_chk(f"{field}.range_m", "<=", 1.6)],
-        max(10.0, min(150.0, time_left - 5.0)),
+        [_chk(f"{field}.range_m", "<=", NAV_ARRIVED_M)],
+        max(10.0, time_left - 5.0),
       )
     )
   return {"actions": acts[:12], "notes": f"{LABEL}: plan for a {kind} task"}
@@ -388,7 +401,7 @@ def _lit(v: Any) -> str:
 
 
 def _search(w: _Writer, name: str, budget: float) -> None:
-  if w.call("search_for_target", name=name, timeout=budget):
+  if w.call("search_for_target", name=name, timeout=budget, speed=NAV_SPEED):
     return
   # Turn in place in 30-degree steps until the estimate says visible.
   steps = max(1, min(12, int(budget // 10)))
@@ -458,16 +471,50 @@ def _program(action: dict[str, Any], obs: dict[str, Any], sigs, cons, instructio
       w.call("open_gripper")
     w.call("hold_station", PLACE_HOLD_S)
   elif name == "follow_target":
-    if not w.call("follow_target", name=tname, duration=budget, timeout=budget):
+    tp = t.get("position")
+    # A target at the surface (a boat) is seen from below: trail it near the surface and far
+    # enough back that it stays inside the front camera's view, not overhead.
+    surface = tp is not None and float(tp[2]) < 1.0
+    if not w.call(
+      "follow_target",
+      name=tname,
+      distance=float(cons.get("distance", FOLLOW_DISTANCE_M)),
+      duration=budget,
+      depth=float(cons.get("depth", FOLLOW_SURFACE_DEPTH_M)) if surface else None,
+      timeout=budget,
+    ):
       steps = max(1, min(200, int(budget // 5)))
       w.raw(f"for i in range({steps}):")
       w.raw(f"  r = approach_target({tname!r}, standoff=3.0, timeout=5.0)")
   elif name == "survey_pipe":
     _survey_pipe(w, obs, lms, budget, cons)
   elif name == "scan_ship":
-    _scan_ship(w, obs, budget, cons)
+    if not w.call(
+      "orbit_target",
+      name=tname,
+      standoff=float(cons.get("standoff", SCAN_STANDOFF_M)),
+      height=float(cons.get("height", SCAN_HEIGHT_M)),
+      laps=float(cons.get("laps", 1.0)),
+      speed=float(cons.get("speed", NAV_SPEED)),
+      timeout=budget,
+    ):
+      _scan_ship(w, obs, budget, cons)
   elif name.startswith("goto_"):
     lm = name[len("goto_") :]
+    docking = "station" in lm or "dock" in lm
+    standoff = float(cons.get("standoff", NAV_STANDOFF_M if "tower" in lm else 0.0))
+    height = float(cons.get("height", DOCK_HEIGHT_M if docking else 0.0))
+    if w.call(
+      "navigate_to_target",
+      name=lm if lm in lms else tname,
+      standoff=standoff,
+      height=height,
+      leg_m=float(cons.get("leg_m", NAV_LEG_M)),
+      speed=float(cons.get("speed", NAV_SPEED)),
+      tolerance=float(cons.get("tolerance", 0.3)),
+      timeout=budget,
+    ):
+      return w.text()
     src = lms.get(lm) if lm in lms else t
     p = (src or {}).get("position")
     if p is None:
@@ -476,13 +523,12 @@ def _program(action: dict[str, Any], obs: dict[str, Any], sigs, cons, instructio
       dn, de = float(p[0]) - float(veh[0]), float(p[1]) - float(veh[1])
       dist = math.hypot(dn, de)
       heading = math.degrees(math.atan2(de, dn)) if dist > 1e-3 else 0.0
-      standoff = float(cons.get("standoff", NAV_STANDOFF_M if "tower" in lm else 0.0))
       # Legs of at most NAV_LEG_M, each from a fresh estimate (verification sends the action back
       # until the goal holds); the final depth only on the last leg, so the goal stays in view.
       leg = min(max(0.0, dist - standoff), float(cons.get("leg_m", NAV_LEG_M)))
       last = leg >= dist - standoff - 1e-6
       k = leg / dist if dist > 1e-3 else 0.0
-      z = float(p[2]) - (0.5 if "station" in lm or "dock" in lm else 0.0)
+      z = float(p[2]) - height
       z = min(max(z, 0.5), 40.0) if last else float(veh[2])
       w.call(
         "move_to",
@@ -490,7 +536,7 @@ def _program(action: dict[str, Any], obs: dict[str, Any], sigs, cons, instructio
         float(veh[1]) + k * de,
         z,
         yaw_deg=round(heading, 1),
-        speed=float(cons.get("speed", 0.5)),
+        speed=float(cons.get("speed", NAV_SPEED)),
         timeout=budget,
         tolerance=float(cons.get("tolerance", 0.3)),
       )

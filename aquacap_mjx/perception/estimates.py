@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jp
 import numpy as np
 
+from aquacap_mjx.perception import landmarks as landmarks_lib
 from aquacap_mjx.perception import nearfield, segment, vlm, vocab
 
 MODES = ("geometric", "vlm_only")
@@ -102,6 +103,7 @@ class Perception:
     self.track_timeout_s = float(track_timeout_s)
     self._nf = _jitted_estimate(self.cfg)
     self._tracks: dict[Any, tuple[np.ndarray, float]] = {}
+    self._landmark_filter = landmarks_lib.LandmarkFilter()
     self._lock = threading.Lock()
 
   # -- identification --------------------------------------------------------------------------------
@@ -294,6 +296,7 @@ class Perception:
         self._tracks.clear()
       else:
         self._tracks.pop(key, None)
+    self._landmark_filter.reset(key)
 
   @staticmethod
   def _range_bearing(p, vehicle, t_wf) -> tuple[float, float]:
@@ -310,69 +313,21 @@ class Perception:
     return rng, brg
 
   # -- landmarks -------------------------------------------------------------------------------------
-  def landmarks(self, f, *, vehicle: np.ndarray | None = None) -> dict[str, dict[str, Any]]:
-    """The observation's "landmarks" field: per landmark, visible, range_m, bearing_deg, position,
-    from the front mask of its colour standing out of the floor, ranged by the front depth (or,
-    beyond its range, by the known size: range = f * size / pixels, the seed's RGB-based metric
-    refinement)."""
-    if not self.landmark_specs:
-      return {}
-    rgb = np.asarray(f.rgb)
-    depth = np.asarray(f.front_depth)
-    k = np.asarray(f.K_front, np.float64)
-    t_wf = np.asarray(f.T_world_front, np.float64)
-    bal = segment.white_balance(rgb)
-    above = _above_floor(depth, k, t_wf)
-    out = {}
-    for name, lm in self.landmark_specs.items():
-      out[name] = _landmark_obs(bal, depth, k, t_wf, lm, above, vehicle, self._range_bearing)
-    return out
-
-
-def _above_floor(depth, k, t_wf, min_height=0.05) -> np.ndarray | None:
-  """(H, W) bool: front-depth pixels standing min_height above the floor, where the floor is the
-  lowest robust horizontal layer of world points (the median depth of the deepest 20 %); None
-  without enough returns."""
-  pts = _backproject_pixels(depth, k, np.ones(depth.shape, bool))
-  if len(pts) < 50:
-    return None
-  z = _to_world(t_wf, pts)[:, 2]
-  floor = float(np.median(np.sort(z)[-max(10, len(z) // 5) :]))
-  m = np.zeros(depth.shape, bool)
-  v, u = np.nonzero((depth > 0) & np.isfinite(depth))
-  m[v, u] = z < floor - min_height
-  return m
-
-
-def _landmark_obs(bal, depth, k, t_wf, lm, above, vehicle, range_bearing) -> dict[str, Any]:
-  import cv2
-
-  mask = segment.colour_mask(bal, lm.colour)
-  if above is not None and lm.height_m >= 0.2:
-    mask &= above | ~(depth > 0)
-  n, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
-  none = {"visible": False, "range_m": None, "bearing_deg": None, "position": None}
-  if n <= 1:
-    return none
-  i = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-  if stats[i, cv2.CC_STAT_AREA] < int(vocab.segmentation_config()["min_area_px"]):
-    return none
-  blob = labels == i
-  pts = _backproject_pixels(depth, k, blob)
-  if len(pts) >= 5:
-    p = _to_world(t_wf, np.median(pts, axis=0))
-  else:
-    w, h = stats[i, cv2.CC_STAT_WIDTH], stats[i, cv2.CC_STAT_HEIGHT]
-    z = k[0, 0] * max(lm.width_m / max(w, 1), lm.height_m / max(h, 1))
-    u, v = cents[i]
-    p = _to_world(t_wf, np.linalg.inv(k) @ np.array([u, v, 1.0]) * z)
-  rng, brg = range_bearing(p, vehicle, t_wf)
-  return {
-    "visible": True,
-    "range_m": round(rng, 3),
-    "bearing_deg": round(brg, 2),
-    "position": _round(p),
-  }
+  def landmarks(
+    self, f, *, vehicle: np.ndarray | None = None, time_s: float | None = None, key: Any = 0
+  ) -> dict[str, dict[str, Any]]:
+    """The observation's "landmarks" field (perception/landmarks.py: size-gated detections in the
+    front image, ranged by the front depth or the known size; with time_s, static landmarks fused
+    over time per tracking slot `key`)."""
+    return landmarks_lib.observe(
+      f,
+      self.landmark_specs,
+      self._range_bearing,
+      vehicle=vehicle,
+      time_s=time_s,
+      key=key,
+      tracker=self._landmark_filter,
+    )
 
 
 def landmarks_for_scene(
@@ -495,7 +450,9 @@ class PerceptionEstimates:
       }
     else:
       target = None
-    lms = self.perception.landmarks(f, vehicle=v) if cams["front"] == "ok" else {}
+    lms = (
+      self.perception.landmarks(f, vehicle=v, time_s=t, key=env) if cams["front"] == "ok" else {}
+    )
     if target is not None:
       pass
     elif self.spec.landmark is not None:
@@ -519,6 +476,10 @@ class PerceptionEstimates:
       "target": target,
       "landmarks": lms,
     }
+    # Free water ahead (front depth), for exploration (perception/landmarks.py clearance).
+    obs["vehicle"]["clearance_m"] = (
+      landmarks_lib.clearance(f.front_depth) if cams["front"] == "ok" else None
+    )
     with self._lock:
       self._last[env] = (t, obs)
     return obs

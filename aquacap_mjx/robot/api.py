@@ -227,6 +227,14 @@ class PrivilegedEstimates:
     return obs
 
 
+def _wrap180(a: float) -> float:
+  return (a + 180.0) % 360.0 - 180.0
+
+
+def _r3(p: Any) -> list[float]:
+  return [round(float(a), 3) for a in p]
+
+
 def _finite(name: str, *vals: float) -> None:
   for v in vals:
     if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
@@ -442,13 +450,20 @@ class RobotAPI(ManipulationAPI):
     turn_step_deg: float = 45.0,
     leg_m: float = 1.0,
     speed: float = 0.3,
+    explore_m: float = 3.0,
+    glance_deg: float = 30.0,
   ) -> Result:
-    """Searches until the estimate source reports `name` visible: first turns in place in
-    `turn_step_deg` steps (one full turn), then flies an expanding square at the current depth
-    (legs of leg_m, leg_m, 2 leg_m, 2 leg_m, ... metres, facing along each leg), checking after
-    every step of at most leg_m. ok with data["position"] when found; reason "timeout" after
-    `timeout` s of sim time, "workspace limit" when the next leg would leave the workspace."""
-    _finite("search_for_target", timeout, turn_step_deg, leg_m, speed)
+    """Searches until the estimate source reports `name` visible. First turns in place in
+    `turn_step_deg` steps (one full turn), noting the free water ahead at each heading (the
+    observation's vehicle.clearance_m, from the front depth). Then, where clearance is known, it
+    explores: flies steps of explore_m toward the heading with the most free water, at the current
+    depth and facing along it, and after each step looks glance_deg to either side; when the water
+    ahead is under 2 explore_m (a wall) it turns in place again and takes the most open heading that
+    does not lead back. Without clearance it flies an expanding square instead (legs of leg_m, leg_m,
+    2 leg_m, 2 leg_m, ... metres, facing along each leg), checking after every step of at most leg_m.
+    ok with data["position"] when found; reason "timeout" after `timeout` s of sim time, "workspace
+    limit" when the next step would leave the workspace."""
+    _finite("search_for_target", timeout, turn_step_deg, leg_m, speed, explore_m, glance_deg)
     if self._est is None:
       raise RobotAPIError("no estimate source is configured")
     if not 0 < timeout <= 900.0:
@@ -457,6 +472,10 @@ class RobotAPI(ManipulationAPI):
       raise RobotAPIError("turn_step_deg must be within 10..180")
     if not 0.2 <= leg_m <= 10.0:
       raise RobotAPIError("leg_m must be within 0.2..10 m")
+    if not 0.5 <= explore_m <= 10.0:
+      raise RobotAPIError("explore_m must be within 0.5..10 m")
+    if not 0.0 <= glance_deg <= 90.0:
+      raise RobotAPIError("glance_deg must be within 0..90")
     t0 = self._b.sim_time(self._env)
     args = {"name": name, "timeout": timeout}
 
@@ -470,17 +489,69 @@ class RobotAPI(ManipulationAPI):
     def left() -> float:
       return timeout - (self._b.sim_time(self._env) - t0)
 
-    hit = found()
+    def over() -> Result:
+      return self._summary("search_for_target", args, False, "timeout", t0)
+
+    def scan(yaw0: float) -> tuple[Result | None, dict[float, float]]:
+      """One full turn in place; (found or None, heading -> clearance)."""
+      clear: dict[float, float] = {}
+      for k in range(int(math.ceil(360.0 / turn_step_deg))):
+        if left() <= 0:
+          return over(), clear
+        if k:
+          self.turn_to(yaw0 + k * turn_step_deg, timeout=min(left(), 20.0))
+        hit = found()
+        if hit is not None:
+          return hit, clear
+        c = self._clearance()
+        if c is not None:
+          clear[yaw0 + k * turn_step_deg] = c
+      return None, clear
+
+    yaw0 = math.degrees(self._yaw())
+    hit, clear = scan(yaw0)
     if hit is not None:
       return hit
-    yaw0 = math.degrees(self._yaw())
-    for k in range(1, int(math.ceil(360.0 / turn_step_deg)) + 1):
-      if left() <= 0:
-        return self._summary("search_for_target", args, False, "timeout", t0)
-      self.turn_to(yaw0 + k * turn_step_deg, timeout=min(left(), 20.0))
-      hit = found()
-      if hit is not None:
-        return hit
+    if clear:
+      came_from: float | None = None
+      while True:
+        options = {
+          h: c
+          for h, c in clear.items()
+          if came_from is None or abs(_wrap180(h - came_from)) > 90.0 + 1e-6
+        } or clear
+        heading = max(options, key=lambda h: (options[h], -abs(_wrap180(h - yaw0))))
+        self.turn_to(heading, timeout=min(max(left(), 0.1), 20.0))
+        while self._clearance_or(30.0) >= 2.0 * explore_m:
+          if left() <= 0:
+            return over()
+          v = self._vehicle()
+          h = math.radians(heading)
+          nx, ny = v[0] + explore_m * math.cos(h), v[1] + explore_m * math.sin(h)
+          try:
+            self._check_position(nx, ny, float(v[2]))
+          except RobotAPIError:
+            return self._summary("search_for_target", args, False, "workspace limit", t0)
+          self.move_to(
+            nx, ny, float(v[2]), heading, speed, timeout=min(left(), 60.0), tolerance=0.3
+          )
+          for g in (0.0, glance_deg, -glance_deg) if glance_deg > 0 else (0.0,):
+            if g and left() > 0:
+              self.turn_to(heading + g, timeout=min(left(), 20.0))
+            hit = found()
+            if hit is not None:
+              return hit
+          if glance_deg > 0 and left() > 0:
+            self.turn_to(heading, timeout=min(left(), 20.0))
+        if left() <= 0:
+          return over()
+        came_from = heading + 180.0
+        yaw0 = heading
+        hit, clear = scan(heading + turn_step_deg)
+        if hit is not None:
+          return hit
+        if not clear:
+          return over()
     v = self._vehicle()
     x, y, z = float(v[0]), float(v[1]), float(v[2])
     heading, length = yaw0, leg_m
@@ -490,7 +561,7 @@ class RobotAPI(ManipulationAPI):
         step = length / n_steps
         for _ in range(n_steps):
           if left() <= 0:
-            return self._summary("search_for_target", args, False, "timeout", t0)
+            return over()
           h = math.radians(heading)
           nx, ny = x + step * math.cos(h), y + step * math.sin(h)
           try:
@@ -504,6 +575,169 @@ class RobotAPI(ManipulationAPI):
             return hit
         heading += 90.0
       length += leg_m
+
+  def navigate_to_target(
+    self,
+    name: str = "target",
+    standoff: float = 0.0,
+    height: float = 0.0,
+    depth: float | None = None,
+    leg_m: float = 3.0,
+    speed: float = 0.5,
+    view_offset_deg: float = 20.0,
+    tolerance: float = 0.3,
+    timeout: float = 150.0,
+  ) -> Result:
+    """Flies to the target's estimated position (a landmark such as "charge_station", or the task's
+    target), re-reading the estimate after every leg of at most leg_m metres: the goal is
+    `standoff` m short of the estimate (horizontally, on the vehicle's side of it) and `height` m
+    above it (or at NED depth `depth` when given); each leg runs straight toward the goal (depth
+    changing along the way) without stopping, the last one settles. The vehicle faces the target
+    turned view_offset_deg to port, so the target shows right of the image centre, clear of the arm
+    hanging in front of the camera. ok when within `tolerance` m of the goal from the latest
+    estimate (data: goal, target_position); reason "target not visible" when there is no estimate
+    (never seen), "timeout" after `timeout` s of sim time."""
+    _finite("navigate_to_target", standoff, height, leg_m, speed, view_offset_deg, tolerance)
+    _finite("navigate_to_target", timeout)
+    if self._est is None:
+      raise RobotAPIError("no estimate source is configured")
+    if not 0.0 <= standoff <= 10.0:
+      raise RobotAPIError("standoff must be within 0..10 m")
+    if not -5.0 <= height <= 10.0:
+      raise RobotAPIError("height must be within -5..10 m")
+    if not 0.5 <= leg_m <= 20.0:
+      raise RobotAPIError("leg_m must be within 0.5..20 m")
+    if not 0 < speed:
+      raise RobotAPIError("speed must be positive")
+    if not -60.0 <= view_offset_deg <= 60.0:
+      raise RobotAPIError("view_offset_deg must be within -60..60")
+    if not 0.05 <= tolerance <= 2.0:
+      raise RobotAPIError("tolerance must be within 0.05..2 m")
+    if not 0 < timeout <= 900.0:
+      raise RobotAPIError("timeout must be within 0..900 s")
+    if depth is not None:
+      _finite("depth", depth)
+    t0 = self._b.sim_time(self._env)
+    args = {"name": name, "standoff": standoff, "height": height, "depth": depth, "leg_m": leg_m}
+    lim = self.limits
+    goal = p = None
+    while True:
+      left = timeout - (self._b.sim_time(self._env) - t0)
+      e = self._est.estimate(self._env, name)
+      if e.position is None:
+        if p is None:
+          return self._summary("navigate_to_target", args, False, "target not visible", t0)
+      else:
+        p = np.asarray(e.position, dtype=np.float64)
+      v = self._vehicle()
+      d = p[:2] - v[:2]
+      dist_h = float(np.hypot(*d))
+      u = d / dist_h if dist_h > 1e-6 else np.array([math.cos(self._yaw()), math.sin(self._yaw())])
+      gz = float(depth) if depth is not None else float(p[2]) - height
+      gz = min(max(gz, lim.min_depth + 0.05), lim.max_depth - 0.05)
+      goal = np.array([*(p[:2] - standoff * u), gz])
+      data = {"goal": [round(float(a), 3) for a in goal], "target_position": _r3(p)}
+      to_goal = goal - v[:3]
+      dist = float(np.linalg.norm(to_goal))
+      if dist <= tolerance:
+        return self._summary("navigate_to_target", args, True, "ok", t0, data)
+      if left <= 0:
+        return self._summary("navigate_to_target", args, False, "timeout", t0, data)
+      last = dist <= leg_m
+      wp = goal if last else v[:3] + to_goal * (leg_m / dist)
+      face = p[:2] - wp[:2]
+      yaw = math.degrees(math.atan2(face[1], face[0])) if float(np.hypot(*face)) > 0.3 else None
+      if yaw is not None:
+        yaw -= view_offset_deg
+      r = self.move_to(
+        float(wp[0]),
+        float(wp[1]),
+        float(wp[2]),
+        yaw,
+        speed,
+        timeout=min(left, 120.0),
+        tolerance=tolerance if last else max(0.5, tolerance),
+        settle=last,
+      )
+      if last and r.ok:
+        continue  # re-check the goal against the latest estimate
+
+  def orbit_target(
+    self,
+    name: str,
+    standoff: float = 2.0,
+    height: float = 1.0,
+    laps: float = 1.0,
+    step_m: float = 1.0,
+    speed: float = 0.4,
+    timeout: float = 240.0,
+  ) -> Result:
+    """Circles a large structure seen by the front camera (a landmark of the observation with a
+    "seen" entry: a wreck's hull, a pipe), hull-following: each step of step_m metres sideways to
+    starboard while facing what is seen, moving in or out so the nearest seen surface stays
+    `standoff` m away, at `height` m above the highest seen point. When it drops out of view the
+    vehicle turns to port (the way the structure went) until it is seen again. ok after the heading
+    has turned laps * 360 deg (data: turned_deg, steps); reason "target lost" when a full turn
+    finds nothing, "timeout" after `timeout` s of sim time."""
+    _finite("orbit_target", standoff, height, laps, step_m, speed, timeout)
+    obs_fn = getattr(self._est, "observation", None)
+    if obs_fn is None:
+      raise RobotAPIError("orbit_target needs an estimate source with observations")
+    if not 0.5 <= standoff <= 10.0:
+      raise RobotAPIError("standoff must be within 0.5..10 m")
+    if not -5.0 <= height <= 10.0:
+      raise RobotAPIError("height must be within -5..10 m")
+    if not 0 < laps <= 5.0:
+      raise RobotAPIError("laps must be within 0..5")
+    if not 0.2 <= step_m <= 5.0:
+      raise RobotAPIError("step_m must be within 0.2..5 m")
+    if not 0 < speed:
+      raise RobotAPIError("speed must be positive")
+    if not 0 < timeout <= 900.0:
+      raise RobotAPIError("timeout must be within 0..900 s")
+    t0 = self._b.sim_time(self._env)
+    args = {"name": name, "standoff": standoff, "height": height, "laps": laps}
+    lim = self.limits
+    turned, steps, lost_turns = 0.0, 0, 0
+    prev_yaw = math.degrees(self._yaw())
+    while True:
+      left = timeout - (self._b.sim_time(self._env) - t0)
+      data = {"turned_deg": round(turned, 1), "steps": steps}
+      if abs(turned) >= 360.0 * laps:
+        return self._summary("orbit_target", args, True, "ok", t0, data)
+      if left <= 0:
+        return self._summary("orbit_target", args, False, "timeout", t0, data)
+      lm = (obs_fn(self._env).get("landmarks") or {}).get(name) or {}
+      seen = lm.get("seen") if lm.get("visible") else None
+      v, yaw = self._vehicle(), math.degrees(self._yaw())
+      if not seen:
+        if lost_turns >= 12:
+          return self._summary("orbit_target", args, False, "target lost", t0, data)
+        lost_turns += 1
+        self.turn_to(yaw - 30.0, timeout=min(left, 20.0))
+      else:
+        lost_turns = 0
+        face = yaw + float(seen["bearing_deg"])
+        radial = float(seen["nearest_m"]) - standoff
+        radial = max(-step_m, min(step_m, radial))
+        h = math.radians(face)
+        fwd = np.array([math.cos(h), math.sin(h)])
+        right = np.array([-math.sin(h), math.cos(h)])
+        xy = v[:2] + radial * fwd + step_m * right
+        z = float(seen["top_depth_m"]) - height
+        z = min(max(z, lim.min_depth + 0.05), lim.max_depth - 0.05)
+        try:
+          self._check_position(float(xy[0]), float(xy[1]), z)
+        except RobotAPIError as err:
+          return self._summary("orbit_target", args, False, f"workspace limit: {err}", t0, data)
+        self.move_to(
+          float(xy[0]), float(xy[1]), z, face, speed, timeout=min(left, 30.0), tolerance=0.3,
+          settle=False,
+        )  # fmt: skip
+        steps += 1
+      now_yaw = math.degrees(self._yaw())
+      turned += _wrap180(now_yaw - prev_yaw)
+      prev_yaw = now_yaw
 
   def follow_target(
     self,
@@ -586,6 +820,18 @@ class RobotAPI(ManipulationAPI):
     return self._summary("follow_target", args, True, "ok", t0, self._dist_data(dists))
 
   # -- bookkeeping of composite primitives ------------------------------------------------------------
+  def _clearance(self) -> float | None:
+    """Free water ahead (m) from the observation (vehicle.clearance_m), or None without one."""
+    obs_fn = getattr(self._est, "observation", None)
+    if obs_fn is None:
+      return None
+    c = (obs_fn(self._env).get("vehicle") or {}).get("clearance_m")
+    return None if c is None else float(c)
+
+  def _clearance_or(self, default: float) -> float:
+    c = self._clearance()
+    return default if c is None else c
+
   @staticmethod
   def _dist_data(dists: list[float]) -> dict[str, Any]:
     if not dists:

@@ -181,3 +181,64 @@ def test_open_loop_and_single_agent_answers_validate(task_id):
                                                             REFERENCE)))  # fmt: skip
   assert plan["actions"] and all(validate_program(a["code"], allowed_calls=API) == []
                                  for a in plan["actions"])  # fmt: skip
+
+
+# --- navigation: plans and programs against hand-written expectations ----------------------------
+
+
+def _nav_obs(lm_name, lm):
+  o = _obs(visible=False)
+  o["landmarks"] = {lm_name: lm, "pool_pipe_start": LANDMARKS["pipe_start"]}
+  o["target"] = {"name": lm_name, "visible": lm["visible"], "position": lm["position"]}
+  return o
+
+
+def _calls(code):
+  """[(function, {kwarg: value})] of a program's top-level calls."""
+  out = []
+  for node in ast.walk(ast.parse(code)):
+    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+      out.append((node.func.id, {k.arg: ast.literal_eval(k.value) for k in node.keywords}))
+  return out
+
+
+def _plan_and_code(instruction, obs, time_left=180.0):
+  c = HeuristicClient()
+  task = {"time_limit_s": 180.0, "time_left_s": time_left}
+  plan = parse_plan(c.answer("policy", prompts.policy_plan(task, instruction, obs, [])))
+  codes = []
+  for a in plan.actions:
+    msgs = prompts.coding(a.model_dump(mode="json"), obs, {}, "", instruction=instruction,
+                          reference=REFERENCE)  # fmt: skip
+    codes.append(c.answer("coding", msgs)[len("```python\n") : -3])
+  return plan, codes
+
+
+def test_a_tracked_landmark_is_flown_to_without_a_search():
+  # Out of view but seen before (perception keeps its fused position): one closed-loop flight to
+  # 0.5 m above the docking marker, not a search and not a blind leg.
+  tracked = {"visible": False, "range_m": 9.0, "bearing_deg": 140.0, "position": [8.3, 0.0, 3.8],
+             "tracked": True, "seen_s_ago": 4.0}  # fmt: skip
+  plan, codes = _plan_and_code("Go to the charge station", _nav_obs("charge_station", tracked))
+  assert [a.name for a in plan.actions] == ["goto_charge_station"]
+  assert plan.actions[0].time_budget_s == pytest.approx(175.0)
+  (fn, kw), *_ = _calls(codes[0])
+  assert fn == "navigate_to_target"
+  assert kw["name"] == "charge_station" and kw["height"] == 0.5 and kw["standoff"] == 0.0
+
+
+def test_an_unseen_landmark_is_searched_for_first():
+  unseen = {"visible": False, "range_m": None, "bearing_deg": None, "position": None}
+  plan, codes = _plan_and_code("Go to the charge station", _nav_obs("charge_station", unseen))
+  assert [a.name for a in plan.actions] == ["locate_charge_station", "goto_charge_station"]
+  assert plan.actions[0].postconditions[0].field == "landmarks.charge_station.position"
+  assert [fn for fn, _ in _calls(codes[0])] == ["search_for_target"]
+  assert _calls(codes[0])[0][1]["name"] == "charge_station"
+
+
+def test_the_tower_is_approached_to_a_standoff_at_its_seen_height():
+  seen = {"visible": True, "range_m": 14.0, "bearing_deg": 10.0, "position": [12.0, -6.5, 4.5]}
+  plan, codes = _plan_and_code("Go to the water tower", _nav_obs("water_tower", seen))
+  assert [a.name for a in plan.actions] == ["goto_water_tower"]
+  (fn, kw), *_ = _calls(codes[0])
+  assert fn == "navigate_to_target" and kw["standoff"] == 1.0 and kw["height"] == 0.0

@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
-from aquacap_mjx.perception import estimates, vocab
+from aquacap_mjx.perception import estimates, segment, vocab
 from aquacap_mjx.sim import scene
 from tests.perception import synth
 
@@ -58,3 +59,149 @@ def test_landmarks_for_scene_names():
   assert sea["sea_pipe_start"].colour == "yellow"
   shallow = estimates.landmarks_for_scene(scene.SCENES["shallow"](), "shallow")
   assert "basket" in shallow
+
+
+# --- size gating, fusion over time, clearance (perception/landmarks.py) ---------------------------
+
+from aquacap_mjx.perception import landmarks  # noqa: E402
+
+DOCK = vocab.LandmarkSpec("charge_station", "charge_station", "yellow", 0.6, 0.6)
+
+
+def _pipe(n0, n1, e, colour, floor=3.0, dia=0.16):
+  """A pipe lying on the floor along north from n0 to n1 at east e."""
+  return synth.Cyl(
+    np.array([(n0 + n1) / 2, e, floor - dia / 2]),
+    np.array([1.0, 0.0, 0.0]),
+    abs(n1 - n0),
+    dia,
+    scene.COLORS[colour][:3],
+    7,
+  )
+
+
+def _marker(n, e, floor=3.0):
+  """A 0.6 m yellow disc standing 0.3 m off the floor (the docking marker's size)."""
+  return synth.Cyl(
+    np.array([n, e, floor - 0.15]), np.array([0.0, 0.0, 1.0]), 0.3, 0.6,
+    scene.COLORS["yellow"][:3], 8,
+  )  # fmt: skip
+
+
+def test_a_yellow_stretch_of_a_long_pipe_is_not_the_docking_marker():
+  # A pipe whose near 0.8 m looks yellow continues 4.8 m in orange (water and white balance shift
+  # a far pipe's hue this way). Its yellow stretch is a blob well over the minimum area, so the
+  # largest yellow blob alone would be taken for the marker; grown into its orange continuation it
+  # spans metres, far more than the 0.6 m marker.
+  import cv2
+
+  cam = np.array([0.0, 0.0, 1.8])
+  front = synth.look_at(cam, cam + np.array([1.0, 0.0, 0.45]))
+  pipe_y = _pipe(1.2, 2.0, 0.45, "yellow", dia=0.3)
+  pipe_o = _pipe(2.0, 6.8, 0.45, "orange", dia=0.3)
+  per = estimates.Perception("Go to the charge station", landmarks={"charge_station": DOCK})
+  f = synth.frames(front, front, [pipe_y, pipe_o])
+  yellow = segment.colour_mask(segment.white_balance(f.rgb), "yellow")
+  areas = cv2.connectedComponentsWithStats(yellow.astype(np.uint8), 8)[2][1:, cv2.CC_STAT_AREA]
+  assert areas.max() >= 5 * vocab.segmentation_config()["min_area_px"]
+  assert not per.landmarks(f)["charge_station"]["visible"]
+  # With the real marker in view it is found, at its place (its near face is 0.3 m from its centre).
+  marker = _marker(3.0, -1.0)
+  out = per.landmarks(synth.frames(front, front, [pipe_y, pipe_o, marker]))["charge_station"]
+  assert out["visible"]
+  assert np.linalg.norm(np.asarray(out["position"])[:2] - marker.center[:2]) < 0.45
+
+
+def test_fusion_is_inverse_variance_and_ignores_a_far_outlier():
+  filt = landmarks.LandmarkFilter()
+  truth = np.array([8.3, 0.0, 3.8])
+  a, b = truth + [0.4, 0.0, 0.0], truth - [0.1, 0.0, 0.0]
+  p, vis, age = filt.update(0, "dock", a, 10.0, 0.0)
+  assert vis and age == 0.0 and p == pytest.approx(a)
+  p, vis, _ = filt.update(0, "dock", b, 2.0, 1.0)
+  s1, s2 = 0.05 + 0.03 * 10.0, 0.05 + 0.03 * 2.0  # the documented sigma(range)
+  w1, w2 = 1 / s1**2, 1 / s2**2
+  assert vis and p == pytest.approx((w1 * a + w2 * b) / (w1 + w2))
+  # A detection 5 m away (another yellow thing) starts its own hypothesis; the fused one stays.
+  p2, vis2, age2 = filt.update(0, "dock", truth + [-5.0, 3.0, 0.0], 6.0, 2.0)
+  assert not vis2 and p2 == pytest.approx(p) and age2 == pytest.approx(1.0)
+  # Out of view: the last fused position, with its age.
+  p3, vis3, age3 = filt.update(0, "dock", None, None, 4.0)
+  assert not vis3 and p3 == pytest.approx(p) and age3 == pytest.approx(3.0)
+  filt.reset(0)
+  assert filt.update(0, "dock", None, None, 5.0) == (None, False, None)
+
+
+def test_a_near_view_replaces_a_wrong_far_first_guess():
+  filt = landmarks.LandmarkFilter()
+  wrong, right = np.array([1.0, -3.5, 3.9]), np.array([8.3, 0.0, 3.8])
+  for t in range(3):  # three far sightings of the wrong thing at 15 m
+    filt.update(0, "dock", wrong, 15.0, float(t))
+  p, vis, _ = filt.update(0, "dock", right, 2.0, 3.0)  # one look from 2 m outweighs them
+  assert vis and p == pytest.approx(right)
+
+
+def test_tracked_landmark_stays_in_the_observation_out_of_view():
+  per = estimates.Perception("Go to the charge station", landmarks={"charge_station": DOCK})
+  cam = np.array([0.0, 0.0, 1.8])
+  marker = _marker(4.0, 0.5)
+  seen = synth.look_at(cam, cam + np.array([1.0, 0.0, 0.35]))
+  away = synth.look_at(cam, cam + np.array([-1.0, 0.0, 0.35]))
+  o1 = per.landmarks(synth.frames(seen, seen, [marker]), time_s=0.0, key=3)["charge_station"]
+  o2 = per.landmarks(synth.frames(away, away, [marker]), time_s=2.5, key=3)["charge_station"]
+  assert o1["visible"] and not o2["visible"]
+  assert o2["tracked"] and o2["seen_s_ago"] == pytest.approx(2.5)
+  assert o2["position"] == o1["position"]
+  assert o2["range_m"] == pytest.approx(np.linalg.norm(np.asarray(o1["position"]) - cam), abs=0.01)
+  per.reset_track(3)  # a new trial in that env: nothing remembered
+  o3 = per.landmarks(synth.frames(away, away, [marker]), time_s=0.0, key=3)["charge_station"]
+  assert o3["position"] is None
+
+
+def test_moving_landmarks_are_not_fused():
+  import dataclasses
+
+  boat = dataclasses.replace(vocab.landmark_specs()["boat"], colour="orange", height_m=1.6)
+  assert landmarks.landmark_limits("boat") == (None, True)
+  assert landmarks.landmark_limits("charge_station")[1] is False
+  per = estimates.Perception("Follow the boat", landmarks={"boat": boat})
+  cam = np.array([0.0, 0.0, 2.0])
+  hull = synth.Cyl(np.array([5.0, -1.5, 0.1]), np.array([1.0, 0.0, 0.0]), 3.0, 0.5,
+                   scene.COLORS["orange"][:3], 6)  # an orange stand-in, floating  # fmt: skip
+  seen = synth.look_at(cam, cam + np.array([1.0, 0.0, -0.1]))
+  away = synth.look_at(cam, cam + np.array([-1.0, 0.0, -0.1]))
+  o1 = per.landmarks(synth.frames(seen, seen, [hull], floor_z=None), time_s=0.0)["boat"]
+  o2 = per.landmarks(synth.frames(away, away, [hull], floor_z=None), time_s=1.0)["boat"]
+  assert o1["visible"] and "tracked" not in o1
+  assert o2 == {"visible": False, "range_m": None, "bearing_deg": None, "position": None}
+
+
+def test_clearance_is_the_free_water_ahead():
+  d = np.full((120, 160), 7.0, np.float32)
+  d[60:, 60:100] = 0.4  # the arm, in front of the lens
+  assert landmarks.clearance(d) == pytest.approx(7.0)
+  d[:, :] = 0.0  # no return anywhere: open water up to the depth's range
+  assert landmarks.clearance(d, max_range=30.0) == pytest.approx(30.0)
+  d[42:66, :] = 2.0  # a wall 2 m ahead across the horizon rows
+  assert landmarks.clearance(d) == pytest.approx(2.0)
+
+
+def test_a_floating_landmark_is_looked_for_at_the_surface():
+  # The boat and a tower are both grey in the sea scene; the boat floats (max_depth_m), so the
+  # nearer, bigger blob below the surface is not it. Orange stand-ins: only the depth gate matters.
+  import dataclasses
+
+  boat = dataclasses.replace(vocab.landmark_specs()["boat"], colour="orange")
+  assert landmarks.landmark_max_depth("boat") == pytest.approx(1.0)
+  per = estimates.Perception("Follow the boat", landmarks={"boat": boat})
+  cam = np.array([0.0, 0.0, 2.0])
+  front = synth.look_at(cam, cam + np.array([1.0, 0.0, -0.1]))
+  deep = _tower(4.0, 1.0, radius=0.6, height=2.0, floor=4.5)  # spans 2.5..4.5 m deep
+  hull = synth.Cyl(np.array([5.0, -1.5, 0.1]), np.array([1.0, 0.0, 0.0]), 3.0, 0.5,
+                   scene.COLORS["orange"][:3], 6)  # fmt: skip
+  f = synth.frames(front, front, [deep, hull], floor_z=None)
+  out = per.landmarks(f, time_s=0.0)["boat"]
+  assert out["visible"] and out["position"][2] < 1.0
+  assert np.linalg.norm(np.asarray(out["position"])[:2] - hull.center[:2]) < 1.6
+  f2 = synth.frames(front, front, [deep], floor_z=None)
+  assert not per.landmarks(f2, time_s=1.0)["boat"]["visible"]

@@ -1,0 +1,323 @@
+"""Landmark bearing and range from the front camera: size-gated detections, fused over time.
+
+Owns the "landmarks" field of the structured observation (CONTRACTS.md section 2) for one env:
+
+  detect      one frame: the landmark's colour mask standing out of the floor; each connected
+              component, grown into the neighbouring saturated
+              hues, is kept only when the grown
+              blob's 3-D extent fits the landmark's known size (perception.toml `max_extent_m`), so
+              a far stretch of an orange pipe that water and white balance shift into the yellow
+              range is not taken for a 0.6 m yellow docking marker. The first kept component (by
+              area) is ranged by the front depth (median of its back-projected points) or, beyond
+              the depth's range, by the known size (range = f * size / pixels). A floating
+              landmark (`max_depth_m`, the boat) must be seen at the surface: a grey water tower
+              below it is not the boat.
+  LandmarkFilter
+              per env and static landmark: detections fused into position hypotheses by inverse
+              variance (sigma grows with range, so a near view outweighs many far ones); a detection
+              joins the nearest hypothesis within its gate or starts a new one, and the heaviest
+              hypothesis is what the observation reports. A static landmark seen before keeps its
+              fused position (with range and bearing from it) while it is out of view or hidden
+              behind the arm: visible False, "tracked" True, "seen_s_ago". Moving landmarks
+              (perception.toml `moving = true`, the boat) are reported per frame, unfused.
+              An extended structure (no max_extent_m: a hull, a pipe) is one hypothesis, and
+              its entry also carries this frame's "seen": bearing, nearest surface range and
+              the top's depth, for following it at a standoff.
+  clearance   the free range ahead (metres) in the front depth's centre band: what an explorer
+              reads to choose open water.
+
+Does not own: colour ranges and landmark dimensions (models/params/perception.toml via vocab.py),
+the target's near-field geometry (nearfield.py), the observation's other fields (estimates.py),
+or any ground truth: nothing here reads landmark positions from the scene.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import cv2
+import numpy as np
+
+from aquacap_mjx.perception import segment, vocab
+
+# Detection noise model of a front-depth landmark position (ours): sigma = SIGMA0 + SIGMA_PER_M *
+# range. The median of a blob's back-projected front-depth points moves with the visible part of the
+# structure (a few decimetres at 10 m) more than with the depth noise.
+SIGMA0_M = 0.05
+SIGMA_PER_M = 0.03
+GATE_MIN_M = 1.0  # a detection within this of a hypothesis always joins it
+GATE_SIGMAS = 3.0
+# An extended structure (a hull, a pipe: no max_extent_m) shows a different part from each view:
+# its sightings are one hypothesis, their fused position the middle of what was seen.
+EXTENDED_GATE_M = 1e6
+MAX_HYPOTHESES = 4
+# Clearance: rows of the front image around the horizon (fraction of the height) and depths
+# under this are the vehicle's own arm, not free water.
+CLEAR_ROWS = (0.35, 0.55)
+OWN_BODY_M = 1.0
+
+
+def _backproject(depth: np.ndarray, k: np.ndarray, mask: np.ndarray) -> np.ndarray:
+  v, u = np.nonzero(mask & (depth > 0) & np.isfinite(depth))
+  z = depth[v, u]
+  rays = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64) @ np.linalg.inv(k).T
+  return rays * z[:, None]
+
+
+def _to_world(t: np.ndarray, p: np.ndarray) -> np.ndarray:
+  return p @ t[:3, :3].T + t[:3, 3]
+
+
+def above_floor(depth, k, t_wf, min_height: float = 0.05) -> np.ndarray | None:
+  """(H, W) bool: front-depth pixels standing min_height above the floor, where the floor is the
+  lowest robust horizontal layer of world points (the median depth of the deepest 20 %); None
+  without enough returns."""
+  depth = np.asarray(depth)
+  pts = _backproject(depth, k, np.ones(depth.shape, bool))
+  if len(pts) < 50:
+    return None
+  z = _to_world(t_wf, pts)[:, 2]
+  floor = float(np.median(np.sort(z)[-max(10, len(z) // 5) :]))
+  m = np.zeros(depth.shape, bool)
+  v, u = np.nonzero((depth > 0) & np.isfinite(depth))
+  m[v, u] = z < floor - min_height
+  return m
+
+
+def clearance(depth, max_range: float = 30.0) -> float:
+  """Free range ahead (m): the 25th percentile of the front depth over the horizon rows, a pixel
+  without a return counting as `max_range` (open water) and returns under OWN_BODY_M (the arm)
+  left out."""
+  d = np.asarray(depth, np.float64)
+  h = d.shape[0]
+  band = d[int(CLEAR_ROWS[0] * h) : int(math.ceil(CLEAR_ROWS[1] * h))]
+  band = np.where(np.isfinite(band) & (band > 0), band, max_range)
+  band = band[band >= OWN_BODY_M]
+  if band.size == 0:
+    return 0.0
+  return round(float(np.percentile(band, 25)), 2)
+
+
+@functools.cache
+def neighbour_colours(colour: str) -> tuple[str, ...]:
+  """The landmark colour and the saturated perception.toml colours whose hue range touches it (a
+  gap of at most 2 hue steps, around the hue circle): where water and white balance can shift a
+  surface of one colour into the other. () for an unsaturated colour (grey)."""
+  cs = vocab.colours()
+  me = cs[colour]
+  if me.sat_min <= 0:
+    return ()
+
+  def gap(a, b):
+    d = max(a[0] - b[1], b[0] - a[1], 0)
+    return min(d, 180 - max(a[1], b[1]) + min(a[0], b[0]))
+
+  out = [colour]
+  for n, c in cs.items():
+    if n != colour and c.sat_min > 0 and c.sat_max >= 255:
+      if min(gap(a, b) for a in me.hue for b in c.hue) <= 2:
+        out.append(n)
+  return tuple(out)
+
+
+def landmark_limits(key: str) -> tuple[float | None, bool]:
+  """(max_extent_m or None, moving) of a perception.toml landmark."""
+  t = vocab.data()["landmarks"].get(key, {})
+  ext = t.get("max_extent_m")
+  return (None if ext is None else float(ext)), bool(t.get("moving", False))
+
+
+def landmark_max_depth(key: str) -> float | None:
+  """perception.toml `max_depth_m` of a landmark (a floating one), or None."""
+  d = vocab.data()["landmarks"].get(key, {}).get("max_depth_m")
+  return None if d is None else float(d)
+
+
+def detect(bal, depth, k, t_wf, lm: vocab.LandmarkSpec, above) -> np.ndarray | None:
+  """World position (3,) NED of the landmark in one frame, or None (see the module doc)."""
+  hit = detect_points(bal, depth, k, t_wf, lm, above)
+  return None if hit is None else hit[0]
+
+
+def detect_points(
+  bal, depth, k, t_wf, lm: vocab.LandmarkSpec, above
+) -> tuple[np.ndarray, np.ndarray] | None:
+  """(world position (3,), world points (N, 3) of the kept blob, N = 0 when size-ranged), or None."""
+  depth = np.asarray(depth)
+  mask = segment.colour_mask(bal, lm.colour)
+  if above is not None and lm.height_m >= 0.2:
+    mask &= above | ~(depth > 0)
+  n, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
+  if n <= 1:
+    return None
+  min_area = int(vocab.segmentation_config()["min_area_px"])
+  max_extent, _ = landmark_limits(lm.key)
+  max_depth = landmark_max_depth(lm.key)
+  grown_labels = None
+  if max_extent is not None and len(neighbour_colours(lm.colour)) > 1:
+    grown = mask.copy()
+    for c in neighbour_colours(lm.colour)[1:]:
+      grown |= segment.colour_mask(bal, c)
+    _, grown_labels = cv2.connectedComponents(grown.astype(np.uint8), connectivity=8)
+  order = 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA], kind="stable")
+  for i in order:
+    if stats[i, cv2.CC_STAT_AREA] < min_area:
+      break
+    blob = labels == i
+    pts = _backproject(depth, k, blob)
+    if len(pts) < 5:  # beyond the depth's range: size ranging, no extent test possible
+      w, h = stats[i, cv2.CC_STAT_WIDTH], stats[i, cv2.CC_STAT_HEIGHT]
+      z = k[0, 0] * max(lm.width_m / max(w, 1), lm.height_m / max(h, 1))
+      u, v = cents[i]
+      p = _to_world(t_wf, np.linalg.inv(k) @ np.array([u, v, 1.0]) * z)
+      if max_depth is not None and p[2] > max_depth:
+        continue
+      return p, np.zeros((0, 3))
+    p = _to_world(t_wf, np.median(pts, axis=0))
+    if max_depth is not None and p[2] > max_depth:  # a floating landmark is at the surface
+      continue
+    if max_extent is not None:
+      region = blob
+      if grown_labels is not None:
+        ids, counts = np.unique(grown_labels[blob], return_counts=True)
+        region = grown_labels == ids[np.argmax(counts)]
+      wp = _to_world(t_wf, _backproject(depth, k, region))
+      span = float(np.linalg.norm(np.percentile(wp, 95, 0) - np.percentile(wp, 5, 0)))
+      if span > max_extent:
+        continue
+    return p, _to_world(t_wf, pts)
+  return None
+
+
+def sigma(range_m: float) -> float:
+  """Standard deviation (m) of one detection at `range_m`."""
+  return SIGMA0_M + SIGMA_PER_M * max(float(range_m), 0.0)
+
+
+@dataclasses.dataclass
+class _Hypothesis:
+  p: np.ndarray
+  w: float  # summed inverse variance (1/m^2)
+  t: float  # sim time last confirmed
+  n: int
+
+
+class LandmarkFilter:
+  """Fused positions of static landmarks, per (env key, landmark name) (see the module doc)."""
+
+  def __init__(self) -> None:
+    self._h: dict[tuple[Any, str], list[_Hypothesis]] = {}
+    self._lock = threading.Lock()
+
+  def reset(self, key: Any = None) -> None:
+    with self._lock:
+      if key is None:
+        self._h.clear()
+      else:
+        for k in [k for k in self._h if k[0] == key]:
+          del self._h[k]
+
+  def update(
+    self,
+    key: Any,
+    name: str,
+    det: np.ndarray | None,
+    range_m: float | None,
+    time_s: float,
+    gate_min: float = GATE_MIN_M,
+  ) -> tuple[np.ndarray | None, bool, float | None]:
+    """(fused position or None, this frame's detection confirmed it, seconds since confirmed).
+    gate_min: a detection within this of a hypothesis always joins it."""
+    with self._lock:
+      hs = self._h.setdefault((key, name), [])
+      joined = None
+      if det is not None:
+        s = sigma(range_m or 0.0)
+        w = 1.0 / (s * s)
+        best, best_d = None, math.inf
+        for h in hs:
+          d = float(np.linalg.norm(det - h.p))
+          gate = max(gate_min, GATE_SIGMAS * math.sqrt(s * s + 1.0 / h.w))
+          if d <= gate and d < best_d:
+            best, best_d = h, d
+        if best is None:
+          best = _Hypothesis(np.asarray(det, np.float64).copy(), w, time_s, 1)
+          hs.append(best)
+        else:
+          best.p = (best.w * best.p + w * det) / (best.w + w)
+          best.w += w
+          best.t = time_s
+          best.n += 1
+        joined = best
+        hs.sort(key=lambda h: -h.w)
+        del hs[MAX_HYPOTHESES:]
+      if not hs:
+        return None, False, None
+      top = hs[0]
+      return top.p.copy(), joined is top, max(0.0, time_s - top.t)
+
+
+def observe(
+  f: Any,
+  specs: dict[str, vocab.LandmarkSpec],
+  range_bearing: Callable[..., tuple[float, float]],
+  *,
+  vehicle: np.ndarray | None = None,
+  time_s: float | None = None,
+  key: Any = 0,
+  tracker: LandmarkFilter | None = None,
+) -> dict[str, dict[str, Any]]:
+  """The observation's "landmarks" field for one env's Frames: per landmark visible, range_m,
+  bearing_deg, position (fused when a tracker and the sim time are given), and for a tracked
+  static landmark "tracked" and "seen_s_ago". range_bearing(p, vehicle, T_world_front)."""
+  if not specs:
+    return {}
+  rgb = np.asarray(f.rgb)
+  depth = np.asarray(f.front_depth)
+  k = np.asarray(f.K_front, np.float64)
+  t_wf = np.asarray(f.T_world_front, np.float64)
+  bal = segment.white_balance(rgb)
+  above = above_floor(depth, k, t_wf)
+  out = {}
+  cam = t_wf[:3, 3]
+  for name, lm in specs.items():
+    hit = detect_points(bal, depth, k, t_wf, lm, above)
+    p = None if hit is None else hit[0]
+    visible = p is not None
+    extra: dict[str, Any] = {}
+    max_extent, moving = landmark_limits(lm.key)
+    extended = max_extent is None and not moving
+    if extended and hit is not None and len(hit[1]):
+      # An extended structure (hull, pipe): this frame's nearest seen surface and its top, for
+      # following it at a standoff (the fused position is the middle of what was seen).
+      pts = hit[1]
+      rng, brg = range_bearing(p, vehicle, t_wf)
+      extra["seen"] = {
+        "bearing_deg": round(brg, 2),
+        "nearest_m": round(float(np.percentile(np.linalg.norm(pts - cam, axis=1), 10)), 3),
+        "top_depth_m": round(float(np.percentile(pts[:, 2], 5)), 3),
+      }
+    if tracker is not None and time_s is not None and not moving:
+      rng = None if p is None else range_bearing(p, vehicle, t_wf)[0]
+      p, visible, age = tracker.update(
+        key, name, p, rng, float(time_s), gate_min=EXTENDED_GATE_M if extended else GATE_MIN_M
+      )
+      if p is not None:
+        extra.update(tracked=True, seen_s_ago=round(float(age), 2))
+    if p is None:
+      out[name] = {"visible": False, "range_m": None, "bearing_deg": None, "position": None}
+      continue
+    rng, brg = range_bearing(p, vehicle, t_wf)
+    out[name] = {
+      "visible": bool(visible),
+      "range_m": round(rng, 3),
+      "bearing_deg": round(brg, 2),
+      "position": [round(float(a), 3) for a in p],
+      **extra,
+    }
+  return out

@@ -1,0 +1,242 @@
+"""Navigation primitives (navigate_to_target, search_for_target's exploration) on a kinematic
+test backend: a vehicle that goes straight to each set-point, in a 20 m x 10 m pool whose walls set
+the free water ahead, with a landmark seen only inside a camera cone. The references are the known
+geometry: the goal point, the straight-line distance, the bearing the landmark must show at."""
+
+from __future__ import annotations
+
+import concurrent.futures
+import math
+
+import numpy as np
+import pytest
+
+from aquacap_mjx.robot import api as api_lib
+from aquacap_mjx.robot import stepper as st
+
+POOL_N, POOL_E = (-10.0, 10.0), (-5.0, 5.0)
+
+
+def _quat(yaw: float) -> list[float]:
+  return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
+class KinematicBackend:
+  """One env: each vehicle set-point is reached in a straight line at the speed limit."""
+
+  num_envs = 1
+
+  def __init__(self, pos, yaw_deg: float = 0.0) -> None:
+    self.pos = np.asarray(pos, np.float64)
+    self.yaw = math.radians(yaw_deg)
+    self.t = 0.0
+    self.path = 0.0
+    self.track: list[tuple[np.ndarray, float]] = []
+
+  def post(self, env, setpoints, kind, *, timeout_s, pos_tol=0.05, yaw_tol=0.05, speed_tol=0.05):
+    elapsed = 0.0
+    if "vehicle_yaw" in setpoints:
+      dy = (float(setpoints["vehicle_yaw"]) - self.yaw + math.pi) % (2 * math.pi) - math.pi
+      elapsed += abs(dy) / math.radians(45.0)
+      self.yaw = float(setpoints["vehicle_yaw"])
+    if "vehicle_pos" in setpoints:
+      goal = np.asarray(setpoints["vehicle_pos"], np.float64)
+      d = float(np.linalg.norm(goal - self.pos))
+      self.path += d
+      elapsed += d / float(setpoints.get("speed_limit", 0.3))
+      self.pos = goal
+    if kind == st.WAIT:
+      elapsed = timeout_s
+    elapsed = min(max(elapsed, 0.1), timeout_s)
+    self.t += elapsed
+    self.track.append((self.pos.copy(), self.yaw))
+    f = concurrent.futures.Future()
+    f.set_result(st.CommandResult("done", self.t, elapsed, {}))
+    return f
+
+  def state(self, env):
+    return {"vehicle": np.array([*self.pos, *_quat(self.yaw), 0, 0, 0, 0, 0, 0]), "time": self.t}
+
+  def sim_time(self, env):
+    return self.t
+
+  def pause(self, env):
+    pass
+
+  def resume(self, env):
+    pass
+
+
+def _wall_distance(pos, yaw: float) -> float:
+  """Distance from pos along heading yaw to the pool's walls (the reference clearance)."""
+  c, s = math.cos(yaw), math.sin(yaw)
+  ts = []
+  for lo, hi, p, d in ((*POOL_N, pos[0], c), (*POOL_E, pos[1], s)):
+    if abs(d) > 1e-9:
+      ts.append(((hi if d > 0 else lo) - p) / d)
+  return min(ts)
+
+
+class ConeSource:
+  """A landmark seen within +-40 deg of the heading and `see_m` metres; the observation carries
+  the free water ahead."""
+
+  name = "test"
+
+  def __init__(self, backend: KinematicBackend, landmark, see_m: float = 6.0) -> None:
+    self.b, self.p, self.see_m = backend, np.asarray(landmark, np.float64), see_m
+    self.seen: list[float] = []  # bearings (deg) it showed at when seen from over 1 m
+
+  def estimate(self, env, target):
+    d = self.p - self.b.pos
+    brg = math.degrees(math.atan2(d[1], d[0]) - self.b.yaw)
+    brg = (brg + 180.0) % 360.0 - 180.0
+    vis = abs(brg) <= 40.0 and float(np.linalg.norm(d[:2])) <= self.see_m
+    if vis and float(np.linalg.norm(d[:2])) > 1.0:  # (right above it, a bearing means nothing)
+      self.seen.append(brg)
+    return api_lib.TargetEstimate(vis, self.p.copy() if vis else None, None, 1.0, self.name)
+
+  def observation(self, env):
+    return {"vehicle": {"clearance_m": round(_wall_distance(self.b.pos, self.b.yaw), 2)}}
+
+
+def test_navigate_reaches_the_point_above_the_landmark_on_a_straight_path():
+  start, lm = np.array([-7.0, -2.0, 2.0]), np.array([8.3, 0.0, 3.8])
+  b = KinematicBackend(start, yaw_deg=10.0)
+  src = ConeSource(b, lm, see_m=100.0)
+  robot = api_lib.RobotAPI(b, 0, src)
+  r = robot.navigate_to_target("dock", height=0.5, leg_m=3.0, view_offset_deg=20.0, timeout=150)
+  assert r.ok, r
+  goal = lm - np.array([0.0, 0.0, 0.5])  # hovering 0.5 m above it
+  assert np.linalg.norm(b.pos - goal) <= 0.3
+  assert r.data["goal"] == pytest.approx(list(goal), abs=1e-3)
+  straight = float(np.linalg.norm(goal - start))
+  assert b.path <= straight * 1.01  # legs along the straight line
+  # Every leg faces the landmark turned 20 deg to port: it shows 20 deg right of the heading.
+  assert src.seen and all(abs(s - 20.0) < 1.0 for s in src.seen[1:])
+
+
+def test_navigate_stops_short_by_the_standoff():
+  b = KinematicBackend([0.0, 0.0, 5.0])
+  robot = api_lib.RobotAPI(b, 0, ConeSource(b, [10.0, 0.0, 5.0], see_m=100.0))
+  r = robot.navigate_to_target("tower", standoff=1.0, view_offset_deg=0.0)
+  assert r.ok
+  assert b.pos == pytest.approx([9.0, 0.0, 5.0], abs=0.3)
+
+
+def test_navigate_without_an_estimate_says_so():
+  b = KinematicBackend([0.0, 0.0, 2.0])
+  robot = api_lib.RobotAPI(b, 0, ConeSource(b, [10.0, 0.0, 2.0], see_m=1.0))
+  r = robot.navigate_to_target("tower")
+  assert not r.ok and r.reason == "target not visible" and b.path == 0.0
+
+
+def test_search_explores_toward_open_water():
+  # Start in the south half facing south (a wall 3 m behind... ahead); the landmark at the north
+  # end is seen only from 6 m. The most open heading is north: the search goes there and finds it.
+  b = KinematicBackend([-7.0, 1.0, 2.0], yaw_deg=180.0)
+  lm = np.array([8.3, 0.0, 3.8])
+  src = ConeSource(b, lm, see_m=6.0)
+  robot = api_lib.RobotAPI(b, 0, src)
+  r = robot.search_for_target("dock", timeout=150.0, explore_m=3.0, speed=0.5)
+  assert r.ok and r.reason == "found", r
+  assert np.linalg.norm(b.pos[:2] - lm[:2]) <= 6.0
+  # No detours: the path is the straight run north (plus nothing sideways beyond 1 m).
+  assert b.path <= (lm[0] - 6.0 - (-7.0)) + 3.0 + 1e-6
+  assert max(abs(p[1] - 1.0) for p, _ in b.track) < 1e-6
+
+
+def test_search_turns_back_at_a_wall():
+  # Facing the east wall 1 m away in a 1 m-wide strip of the view: the turn finds more water.
+  b = KinematicBackend([0.0, 4.0, 2.0], yaw_deg=90.0)
+  src = ConeSource(b, [9.0, -4.0, 3.0], see_m=5.0)
+  robot = api_lib.RobotAPI(b, 0, src)
+  r = robot.search_for_target("dock", timeout=300.0, explore_m=2.0, speed=0.5)
+  assert r.ok, r
+  assert all(POOL_N[0] < p[0] < POOL_N[1] and POOL_E[0] < p[1] < POOL_E[1] for p, _ in b.track)
+
+
+@pytest.mark.parametrize(
+  "kw",
+  [{"standoff": -1.0}, {"leg_m": 0.0}, {"view_offset_deg": 90.0}, {"tolerance": 0.0},
+   {"timeout": 0.0}, {"speed": 0.0}, {"height": float("nan")}],
+)  # fmt: skip
+def test_navigate_checks_its_arguments(kw):
+  b = KinematicBackend([0.0, 0.0, 2.0])
+  robot = api_lib.RobotAPI(b, 0, ConeSource(b, [5.0, 0.0, 2.0]))
+  with pytest.raises(api_lib.RobotAPIError):
+    robot.navigate_to_target("x", **kw)
+
+
+def test_search_checks_its_new_arguments():
+  b = KinematicBackend([0.0, 0.0, 2.0])
+  robot = api_lib.RobotAPI(b, 0, ConeSource(b, [5.0, 0.0, 2.0]))
+  with pytest.raises(api_lib.RobotAPIError):
+    robot.search_for_target("x", explore_m=0.1)
+  with pytest.raises(api_lib.RobotAPIError):
+    robot.search_for_target("x", glance_deg=120.0)
+
+
+class HullSource:
+  """A round hull (radius 3 m, top at 8 m depth) at the origin: seen within +-40 deg of the
+  heading, its "seen" entry the bearing of its centre, the nearest surface range and its top."""
+
+  name = "test"
+
+  def __init__(self, backend: KinematicBackend, radius: float = 3.0, top: float = 8.0) -> None:
+    self.b, self.r, self.top = backend, radius, top
+
+  def estimate(self, env, target):
+    return api_lib.TargetEstimate(False, None, None, 0.0, self.name)
+
+  def observation(self, env):
+    p = self.b.pos
+    brg = math.degrees(math.atan2(-p[1], -p[0]) - self.b.yaw)
+    brg = (brg + 180.0) % 360.0 - 180.0
+    near = float(np.hypot(p[0], p[1])) - self.r
+    vis = abs(brg) <= 40.0
+    lm = {"visible": vis, "position": [0.0, 0.0, self.top]}
+    if vis:
+      lm["seen"] = {"bearing_deg": brg, "nearest_m": near, "top_depth_m": self.top}
+    return {"vehicle": {"clearance_m": near}, "landmarks": {"wreck": lm}}
+
+
+def test_orbit_circles_the_hull_at_the_standoff_and_height():
+  b = KinematicBackend([-9.0, 0.0, 9.0], yaw_deg=0.0)  # 6 m off the hull, facing it
+  robot = api_lib.RobotAPI(b, 0, HullSource(b))
+  r = robot.orbit_target("wreck", standoff=2.0, height=1.0, laps=1.0, step_m=1.0, timeout=600)
+  assert r.ok, r
+  assert abs(r.data["turned_deg"]) >= 360.0
+  # Once closed in (4 steps of at most 1 m), every point is 2 m +- 0.5 m off the surface, 1 m above
+  # the top, and the track went all the way round the hull.
+  track = [p for p, _ in b.track[4:]]
+  gaps = [float(np.hypot(p[0], p[1])) - 3.0 for p in track]
+  assert all(abs(g - 2.0) < 0.5 for g in gaps), gaps
+  assert all(abs(p[2] - 7.0) < 1e-6 for p in track)
+  angles = sorted(math.degrees(math.atan2(p[1], p[0])) % 360.0 for p in track)
+  assert max(np.diff(angles + [angles[0] + 360.0])) < 45.0
+
+
+def test_orbit_turns_to_find_a_hull_out_of_view():
+  b = KinematicBackend([-6.0, 0.0, 9.0], yaw_deg=90.0)  # the hull is 90 deg to port
+  robot = api_lib.RobotAPI(b, 0, HullSource(b))
+  r = robot.orbit_target("wreck", laps=0.25, timeout=300)
+  assert r.ok, r
+
+
+def test_orbit_needs_observations_and_checks_arguments():
+  b = KinematicBackend([0.0, 0.0, 2.0])
+
+  class EstimatesOnly:  # no observation(): nothing to see a hull's surface with
+    name = "x"
+
+    def estimate(self, env, target):
+      return api_lib.TargetEstimate(False, None, None, 0.0, self.name)
+
+  robot = api_lib.RobotAPI(b, 0, EstimatesOnly())
+  with pytest.raises(api_lib.RobotAPIError):
+    robot.orbit_target("wreck")
+  robot = api_lib.RobotAPI(b, 0, HullSource(b))
+  for kw in ({"standoff": 0.0}, {"laps": 0.0}, {"step_m": 9.0}, {"timeout": -1.0}):
+    with pytest.raises(api_lib.RobotAPIError):
+      robot.orbit_target("wreck", **kw)
