@@ -43,7 +43,11 @@ import jax.numpy as jp
 import mujoco
 import numpy as np
 
-from aquacap_mjx.sim import frames, params
+from aquacap_mjx.sim import collide, frames, params
+
+# MJX's capsule-cylinder contact (SDF gradient descent) tilts the pad normals by degrees and pushes
+# held objects along the approach axis; every scene's MJX model uses the exact one (sim/collide.py).
+collide.install()
 
 HULL_XML = params.MODELS_DIR / "bluerov2_heavy.xml"
 ARM_XML = params.MODELS_DIR / "alpha5_hande.xml"
@@ -61,6 +65,23 @@ ARM_HOME = {
   "hande_right": 0.025,
 }
 HOME_GRASP_CENTER_FLU = (0.604, 0.0, -0.076)
+# Arm stow: the start pose of the task scenes. At ARM_HOME the gripper sits 12 deg below the front
+# camera's axis, on the line of sight to a target on the floor 1.2-1.8 m ahead (19-25 deg down): it
+# hid the target in 6 of the 10 grasp start poses (paper.toml [init.grasp]; rays from the camera to
+# the target, tests/sim/test_arm_stow.py). Stowed, D and C fold the forearm down so the jaws hang
+# level 0.20 m below CO (grasp centre (0.552, 0, -0.200) m FLU, approach 4 deg up): at the bottom
+# edge of the image (about row 229 of 240), clear of the line of sight in all 10 poses, the arm's
+# lowest point 0.27 m below CO (0.23 m above the floor at the lowest start altitude, 0.5 m).
+# align_with_target moves the arm from here to the grasp pose before the vehicle closes in.
+ARM_STOW = {
+  "alpha_e": math.pi,
+  "alpha_d": 0.3,
+  "alpha_c": 1.8,
+  "alpha_b": 2.094,
+  "hande_left": 0.025,
+  "hande_right": 0.025,
+}
+STOW_GRASP_CENTER_FLU = (0.552, 0.0, -0.200)
 # Finger pads: stiff, nearly inelastic contacts, so a 65 N squeeze holds a cylinder within 0.3 mm
 # (MuJoCo's default solimp lets a squeezed cylinder squirt out). MuJoCo's soft friction lets a
 # gripped object creep at v ~ (1 - d) / d x a / b (d: solimp impedance, b = 2 / (dmax timeconst),
@@ -233,6 +254,8 @@ class SceneConfig:
   object_pairs: "all" object-object pairs, or "target" (target slot with each other slot only).
   gripper_floor: pair the finger pads and the gripper body with the floor.
   hull_proxy_radius: > 0 adds the hull proxy sphere, paired with statics that `hit` "vehicle".
+  arm_start: the arm's initial pose, "home" (ARM_HOME, the side-grasp pose) or "stow" (ARM_STOW,
+  out of the front camera's line of sight; the task scenes start there).
   """
 
   name: str
@@ -255,6 +278,7 @@ class SceneConfig:
   object_pairs: str = "all"
   gripper_floor: bool = False
   hull_proxy_radius: float = 0.0
+  arm_start: str = "home"
 
 
 def open_water() -> SceneConfig:
@@ -827,6 +851,7 @@ def _family(name: str, **kw: Any) -> SceneConfig:
     hull_floor_geoms=FAMILY_HULL_FLOOR_GEOMS,
     object_pairs="target",
     vehicle_pos_ned=(0.0, 0.0, max(0.5, floor - 1.5)),
+    arm_start="stow",
   )
   base.update(kw)
   return SceneConfig(**base)
@@ -981,7 +1006,7 @@ class CompiledScene:
   washed: tuple[bool, ...]
   vehicle_body: int  # -1 without a vehicle
   object_bodies: tuple[int, ...]
-  home_qpos: np.ndarray  # (nq,) initial configuration (arm at ARM_HOME)
+  home_qpos: np.ndarray  # (nq,) initial configuration (arm at ARM_HOME or ARM_STOW: arm_start)
   home_ctrl: np.ndarray  # (nu,) actuator targets that hold it
   object_geoms: tuple[int, ...] = ()
   landmarks: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
@@ -1405,8 +1430,10 @@ def _build(config: SceneConfig) -> CompiledScene:
     )
   home_qpos = model.qpos0.copy()
   home_ctrl = np.zeros(model.nu)
+  if config.arm_start not in ("home", "stow"):
+    raise ValueError(f"arm_start must be 'home' or 'stow', got {config.arm_start!r}")
   if config.arm:
-    for jname, val in ARM_HOME.items():
+    for jname, val in (ARM_HOME if config.arm_start == "home" else ARM_STOW).items():
       j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, jname)
       home_qpos[model.jnt_qposadr[j]] = val
       a = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, jname)
@@ -1570,7 +1597,8 @@ def initial_qpos(
   vehicle_pos_ned: Sequence[float] | None = None,
   vehicle_yaw_deg: float = 0.0,
 ) -> np.ndarray:
-  """(nq,) home configuration (arm at ARM_HOME) with the vehicle and object slots placed.
+  """(nq,) home configuration (arm at its start pose, SceneConfig.arm_start) with the vehicle and
+  object slots placed.
 
   vehicle_pos_ned: (3,) CO position, NED m (None keeps the compiled one); vehicle_yaw_deg: NED
   heading, level attitude. Objects: slot poses from pos_ned, axis, yaw_deg (parked when inactive).

@@ -192,7 +192,7 @@ def test_variation_changes_leaves_and_keeps_structure(compiled):
     np.asarray(mb.geom_size[g, :2]), [0.02, 0.15], rtol=1e-6
   )  # objects.toml pipe
   assert float(mb.body_mass[b]) == pytest.approx(0.60) and float(ma.body_mass[b]) == pytest.approx(
-    0.215
+    0.50  # objects.toml [objects.target]
   )
   # A re-put varied MuJoCo model has exactly the static fields of the compiled one: no recompile.
   mv = mjx.put_model(scene.vary_mj_model(sc, pipe.objects))
