@@ -53,7 +53,9 @@ NAV_ARRIVED_M = 1.6  # range to a navigation landmark that counts as arrived
 DOCK_HEIGHT_M = 0.5
 NAV_SPEED = 0.5
 INSPECT_OFFSET_M = 1.5  # horizontal offset of the camera track from a pipe's axis
-INSPECT_HEIGHT_M = 0.4  # height above the pipe: a level camera sees it 15 deg down
+INSPECT_HEIGHT_M = 0.4  # height above the pipe: a level camera sees it 15 deg down (waypoints)
+INSPECT_STANDOFF_M = 2.4  # hull-following a pipe: range kept to its nearest seen surface
+INSPECT_ORBIT_HEIGHT_M = 1.0  # ... and height above its crown
 SCAN_CLEARANCE_M = 2.5  # distance kept from a hull while circling it (waypoint fallback)
 # Hull-following scan: a camera ~2 m from the surface and ~1 m above the top sees the sides and the
 # deck inside a 30-degree cone at a few metres' range.
@@ -487,7 +489,18 @@ def _program(action: dict[str, Any], obs: dict[str, Any], sigs, cons, instructio
       w.raw(f"for i in range({steps}):")
       w.raw(f"  r = approach_target({tname!r}, standoff=3.0, timeout=5.0)")
   elif name == "survey_pipe":
-    _survey_pipe(w, obs, lms, budget, cons)
+    # Round the whole pipe (both sides: one side's view misses the far flank), camera ~2.2 m
+    # across and ~1 m above the crown: the pipe 24 deg below the horizon, 2.4 m away.
+    if not w.call(
+      "orbit_target",
+      name=tname,
+      standoff=float(cons.get("standoff", INSPECT_STANDOFF_M)),
+      height=float(cons.get("height", INSPECT_ORBIT_HEIGHT_M)),
+      laps=float(cons.get("laps", 1.0)),
+      speed=float(cons.get("speed", 0.4)),
+      timeout=budget,
+    ):
+      _survey_pipe(w, obs, lms, budget, cons)
   elif name == "scan_ship":
     if not w.call(
       "orbit_target",

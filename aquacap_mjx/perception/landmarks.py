@@ -55,6 +55,7 @@ GATE_SIGMAS = 3.0
 # An extended structure (a hull, a pipe: no max_extent_m) shows a different part from each view:
 # its sightings are one hypothesis, their fused position the middle of what was seen.
 EXTENDED_GATE_M = 1e6
+EXTENDED_JOIN_M = 2.0
 MAX_HYPOTHESES = 4
 # Clearance: rows of the front image around the horizon (fraction of the height) and depths
 # under this are the vehicle's own arm, not free water.
@@ -156,7 +157,7 @@ def detect_points(
   if n <= 1:
     return None
   min_area = int(vocab.segmentation_config()["min_area_px"])
-  max_extent, _ = landmark_limits(lm.key)
+  max_extent, moving = landmark_limits(lm.key)
   max_depth = landmark_max_depth(lm.key)
   grown_labels = None
   if max_extent is not None and len(neighbour_colours(lm.colour)) > 1:
@@ -165,6 +166,10 @@ def detect_points(
       grown |= segment.colour_mask(bal, c)
     _, grown_labels = cv2.connectedComponents(grown.astype(np.uint8), connectivity=8)
   order = 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA], kind="stable")
+  if max_extent is None and not moving:
+    hit = _extended(depth, k, t_wf, labels, [i for i in order if stats[i, 4] >= min_area])
+    if hit is not None:
+      return hit
   for i in order:
     if stats[i, cv2.CC_STAT_AREA] < min_area:
       break
@@ -192,6 +197,25 @@ def detect_points(
         continue
     return p, _to_world(t_wf, pts)
   return None
+
+
+def _extended(depth, k, t_wf, labels, ids) -> tuple[np.ndarray, np.ndarray] | None:
+  """An extended structure (a hull, a pipe) in pieces (the arm in front of the lens cuts a pipe
+  in two; masts and ribs stand apart): the blob nearest the camera with every blob whose nearest
+  points are within EXTENDED_JOIN_M of it (not a far leg of the same pipe). None when no blob has
+  depth points (the caller falls back to size ranging)."""
+  cam = t_wf[:3, 3]
+  parts = []
+  for i in ids:
+    pts = _backproject(depth, k, labels == i)
+    if len(pts) >= 5:
+      w = _to_world(t_wf, pts)
+      parts.append((float(np.percentile(np.linalg.norm(w - cam, axis=1), 10)), w))
+  if not parts:
+    return None
+  near = min(d for d, _ in parts)
+  pts = np.concatenate([w for d, w in parts if d <= near + EXTENDED_JOIN_M])
+  return np.median(pts, axis=0), pts
 
 
 def sigma(range_m: float) -> float:

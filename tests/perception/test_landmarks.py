@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -205,3 +206,30 @@ def test_a_floating_landmark_is_looked_for_at_the_surface():
   assert np.linalg.norm(np.asarray(out["position"])[:2] - hull.center[:2]) < 1.6
   f2 = synth.frames(front, front, [deep], floor_z=None)
   assert not per.landmarks(f2, time_s=1.0)["boat"]["visible"]
+
+
+def test_an_extended_structure_cut_in_two_is_one_sighting_without_its_far_leg():
+  # A pipe across the view 2.5 m ahead, cut in the middle (as the arm in front of the lens cuts
+  # it), and a parallel far leg 7 m further: the sighting is the near pipe's two pieces together
+  # (median between them), its nearest surface the near pipe's, and the far leg left out.
+  # (colour: the analytic renderer's sand floor white-balances this orange into the yellow range)
+  spec = dataclasses.replace(
+    vocab.landmark_for_scene("pipe", "pool"), landmark="pool_pipe_start", colour="yellow"
+  )
+  assert landmarks.landmark_limits("pipe") == (None, False)
+  cam = np.array([0.0, 0.0, 2.8])
+  front = synth.look_at(cam, cam + np.array([1.0, 0.0, 0.42]))
+
+  def across(n, e0, e1):
+    return synth.Cyl(np.array([n, (e0 + e1) / 2, 2.92]), np.array([0.0, 1.0, 0.0]), e1 - e0, 0.16,
+                     scene.COLORS["orange"][:3], 4)  # fmt: skip
+
+  left, right, far = across(2.5, -3.0, -0.3), across(2.5, 0.3, 3.0), across(9.5, -3.0, 3.0)
+  per = estimates.Perception("Inspect the pipe", landmarks={"pool_pipe_start": spec})
+  out = per.landmarks(synth.frames(front, front, [left, right, far]))["pool_pipe_start"]
+  assert out["visible"]
+  p = np.asarray(out["position"])
+  assert abs(p[0] - 2.5) < 0.3 and abs(p[1]) < 0.6  # between the two pieces, not on the far leg
+  crown = np.array([2.5 - 0.08, 0.0, 2.84])  # nearest point of the near pipe (straight ahead)
+  assert out["seen"]["nearest_m"] == pytest.approx(np.linalg.norm(crown - cam), abs=0.25)
+  assert out["seen"]["top_depth_m"] == pytest.approx(2.84, abs=0.05)
