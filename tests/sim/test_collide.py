@@ -10,9 +10,11 @@ import mujoco
 import numpy as np
 import pytest
 from mujoco import mjx
-from mujoco.mjx._src import collision_driver
+from mujoco.mjx._src import collision_driver, collision_sdf
 
 from aquacap_mjx.sim import collide
+
+KEY = (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER)
 
 # float32 MJX against float64 C: positions and depths to 5 um, normals to 1e-3.
 POS_TOL = 5e-6
@@ -66,7 +68,18 @@ def _contacts_c(m, d):
   return [(c.dist, np.array(c.pos), np.array(c.frame[:3])) for c in d.contact[: d.ncon]]
 
 
-def _run(m, poses):
+def _run(m, poses, fn):
+  """MJX contacts of the poses with `fn` as the capsule-cylinder collider (restored after)."""
+  table = collision_driver._COLLISION_FUNC
+  saved = table[KEY]
+  table[KEY] = fn
+  try:
+    return _collide(m, poses)
+  finally:
+    table[KEY] = saved
+
+
+def _collide(m, poses):
   mx = mjx.put_model(m)
 
   @jax.jit
@@ -88,14 +101,8 @@ def model():
 
 def test_exact_capsule_cylinder_matches_mujoco_c(model):
   poses = _poses(12)
-  saved = dict(collision_driver._COLLISION_FUNC)
-  try:
-    collide.install()
-    got = _run(model, poses)
-  finally:
-    collision_driver._COLLISION_FUNC.clear()
-    collision_driver._COLLISION_FUNC.update(saved)
-  sdf = _run(model, poses)
+  got = _run(model, poses, collide.capsule_cylinder)
+  sdf = _run(model, poses, collision_sdf.capsule_cylinder)
   d = mujoco.MjData(model)
   sdf_tilt = []
   for (centre, qc, qo), (dist, pos, normal), (sd, _, sn) in zip(poses, got, sdf, strict=True):
@@ -118,14 +125,9 @@ def test_exact_capsule_cylinder_matches_mujoco_c(model):
 def test_a_parallel_capsule_touches_along_a_line(model):
   """A capsule lying along the cylinder's side 0.3 mm deep: contacts at both ends of its segment
   (hand-computed: 6.5 mm either side of its centre, depth 0.3 mm, normal radial, from the capsule to the cylinder)."""
-  saved = dict(collision_driver._COLLISION_FUNC)
-  try:
-    collide.install()
-    centre = np.array([0.0237, 0.0, 0.01])
-    ((dist, pos, normal),) = _run(model, [(centre, _quat_z([0, 0, 1.0]), _quat_z([0, 0, 1.0]))])
-  finally:
-    collision_driver._COLLISION_FUNC.clear()
-    collision_driver._COLLISION_FUNC.update(saved)
+  centre = np.array([0.0237, 0.0, 0.01])
+  up = _quat_z([0, 0, 1.0])
+  ((dist, pos, normal),) = _run(model, [(centre, up, up)], collide.capsule_cylinder)
   np.testing.assert_allclose(dist, [-0.0003, -0.0003], atol=POS_TOL)
   np.testing.assert_allclose(sorted(pos[:, 2]), [0.01 - 0.0065, 0.01 + 0.0065], atol=POS_TOL)
   np.testing.assert_allclose(
