@@ -210,14 +210,14 @@ def bench_whole(args, batch: int, ctx: dict) -> dict:
     from tests.perception import rendered
 
     w, task, init, model, st = rendered.state(args.task, 0, args.standoff)
-    from aquacap_mjx.render import CameraSpec, Renderer
+    from aquacap_mjx.render import CameraSpec, Renderer, wrist_spec
 
     fw, fh = (int(v) for v in args.front.split("x"))
     ww, wh = (int(v) for v in args.wrist.split("x"))
     r = Renderer(
       w,
       front=CameraSpec("front", fw, fh, max_range=30.0),
-      wrist=CameraSpec("wrist", ww, wh, min_range=0.07, max_range=2.0, rgb=False, depth_noise=True),
+      wrist=wrist_spec(ww, wh),
       optics=args.optics,
     )
     spec = perception.spec_for_task(task)

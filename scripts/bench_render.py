@@ -44,7 +44,7 @@ def main() -> int:
   p.add_argument("--task", default="pick_red_shallow")
   p.add_argument("--batches", default="1,16,64,256")
   p.add_argument("--front", type=_res, default=(160, 120))
-  p.add_argument("--wrist", type=_res, default=(96, 72))
+  p.add_argument("--wrist", type=_res, default=(192, 144), help="wrist depth WxH (the agent's)")
   p.add_argument("--reps", type=int, default=5)
   p.add_argument("--chunk", type=int, default=None, help="lax.map chunk size for big batches")
   p.add_argument("--budget-s", type=float, default=200.0, help="stop starting new sizes after this")
@@ -52,7 +52,7 @@ def main() -> int:
   p.add_argument("--out", type=Path, default=None)
   args = p.parse_args()
 
-  from aquacap_mjx.render import CameraSpec, Renderer
+  from aquacap_mjx.render import CameraSpec, Renderer, wrist_spec
   from aquacap_mjx.sim.world import World
   from aquacap_mjx.tasks import suite
 
@@ -65,9 +65,7 @@ def main() -> int:
   r = Renderer(
     world,
     front=CameraSpec("front", *args.front, max_range=30.0),
-    wrist=CameraSpec(
-      "wrist", *args.wrist, min_range=0.07, max_range=2.0, rgb=False, depth_noise=True
-    ),
+    wrist=wrist_spec(*args.wrist),
   )
   n_geoms = int(r.candidates.sum())
   adr = world.mj_model.jnt_qposadr[world.mj_model.body_jntadr[world.scene.vehicle_body]]

@@ -85,23 +85,15 @@ def _white_balance_surface(rgb, surface):
   return jp.clip(jp.asarray(rgb, jp.float32) * gains, 0.0, 255.0)
 
 
-def _open(mask, k: int):
-  """Morphological opening with a k x k square (as cv2.morphologyEx MORPH_OPEN on the host)."""
-  if k <= 1:
-    return mask
-  from jax import lax
-
-  ero = lax.reduce_window(mask, True, lax.bitwise_and, (k, k), (1, 1), "SAME")
-  return lax.reduce_window(ero, False, lax.bitwise_or, (k, k), (1, 1), "SAME")
-
-
 def observe_one(f: Any, bc: BatchConfig, warm_pose=None, warm_valid=None) -> BatchObservation:
   """One env's Frames -> BatchObservation (pure JAX; vmap over envs)."""
   depth = jp.asarray(f.front_depth, jp.float32)
   surface = depth > 0
   hsv = segment.rgb_to_hsv_cv(jp.floor(_white_balance_surface(f.rgb, surface)))
   fg = nearfield.protrusion_mask(depth, f.K_front, bc.front)
-  mask = _open(segment.hsv_mask_jax(hsv, bc.colour) & (fg | ~surface), bc.open_kernel_px)
+  mask = segment.open_mask_jax(
+    segment.hsv_mask_jax(hsv, bc.colour) & (fg | ~surface), bc.open_kernel_px
+  )
   area = jp.sum(mask)
   visible = area >= bc.min_area_px
   h, w = mask.shape
@@ -130,6 +122,7 @@ def observe_one(f: Any, bc: BatchConfig, warm_pose=None, warm_valid=None) -> Bat
     warm_pose,
     warm_valid,
     bc.nearfield,
+    self_mask=getattr(f, "wrist_self", None),
   )
   t_wo = f.T_world_wrist @ res.pose
   position = jp.where(res.accepted, t_wo[:3, 3], jp.nan)

@@ -206,6 +206,7 @@ class Perception:
         jp.int32(nearfield.POSES.get(spec.pose, 0)),
         jp.asarray(warm, jp.float32),
         jp.asarray(track is not None),
+        self_mask=_np(getattr(f, "wrist_self", None)),
       )
       res = jax.device_get(res)
       internals["nearfield"] = res

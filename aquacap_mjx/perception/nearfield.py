@@ -24,6 +24,7 @@ import jax.numpy as jp
 from jax import lax
 
 from aquacap_mjx.perception import geometry, vocab
+from aquacap_mjx.perception.icp import _correspondences
 from aquacap_mjx.perception.icp import icp as _icp
 
 # Reason codes (index into REASONS). "ok" is the only accepted one.
@@ -57,6 +58,14 @@ class NearfieldConfig:
   sor_std_ratio: float = 2.0
   protrusion_m: float = 0.006
   protrusion_noise_k: float = 4.0
+  protrusion_smooth_px: int = 1
+  refine_iterations: int = 0
+  axial_steps: int = 0
+  axial_cost_tol: float = 0.01
+  sunk_tol_m: float = 0.003
+  support_max_deg: float = 0.0
+  support_contact_m: float = 0.01
+  support_chi2: float = 9.21
   depth_sigma_per_m2: float = 0.02
   rmse_noise_k: float = 1.0
   corr_noise_k: float = 3.0
@@ -79,6 +88,7 @@ class NearfieldConfig:
   axis_tol_deg: float = 25.0
   max_free_space: float = 0.1
   max_noise_frac: float = 0.25
+  max_noise_se_frac: float = 1e9
 
   @staticmethod
   def from_data() -> NearfieldConfig:
@@ -102,7 +112,8 @@ class NearfieldResult(NamedTuple):
   camera frame. accepted: () bool. reason: () int32 index into REASONS. fitness, rmse: ICP's.
   points: () valid points after filtering. extent: () observed extent along the fitted axis, m.
   mask_px: () pixels in the grown region. hypothesis: () 0-2 side (middle, -, + along the axis) /
-  3 end-on / 4 warm start.
+  3 end-on / 4 warm start. free_space: () the free-space violation of the fit (see the gate).
+  supported: () bool, the axis was set to the support plane's normal (standing on it; see estimate).
   """
 
   pose: jax.Array
@@ -116,6 +127,8 @@ class NearfieldResult(NamedTuple):
   extent: jax.Array
   mask_px: jax.Array
   hypothesis: jax.Array
+  free_space: jax.Array
+  supported: jax.Array
 
 
 def _fit_plane(points: jax.Array, valid: jax.Array, iterations: int, c0: float = 0.2):
@@ -158,6 +171,12 @@ def protrusion_mask(depth: jax.Array, intrinsics: jax.Array, cfg: NearfieldConfi
 def protrusion_and_plane(depth: jax.Array, intrinsics: jax.Array, cfg: NearfieldConfig):
   """((H, W) bool mask, plane normal (3,), offset (), has_plane ()): valid pixels standing out of
   the background plane toward the camera, and that plane (n.p = offset, n toward the camera).
+  See `_protrusion_plane_support`."""
+  return _protrusion_plane_support(depth, intrinsics, cfg)[:4]
+
+
+def _protrusion_plane_support(depth: jax.Array, intrinsics: jax.Array, cfg: NearfieldConfig):
+  """protrusion_and_plane and the plane's support (() inlier pixels of the subsampled fit).
 
   With too little background to fit a plane (under 25 % of the subsampled valid pixels agree), every
   valid return within max_depth counts as protruding (the target seen against open water).
@@ -172,10 +191,25 @@ def protrusion_and_plane(depth: jax.Array, intrinsics: jax.Array, cfg: Nearfield
   height = geometry._matmul(pts, n) - off  # signed distance toward the camera
   sigma = cfg.depth_sigma_per_m2 * jp.square(pts[:, 2])
   above = height > cfg.protrusion_m + cfg.protrusion_noise_k * sigma
+  k = cfg.protrusion_smooth_px
+  if k > 1:
+    # Far away the noise buries a thin target's height: also test the mean height of the valid
+    # pixels in a k x k window, whose noise is sigma / sqrt(count).
+    vm = valid.reshape(h, w).astype(pts.dtype)
+    hs = lax.reduce_window(
+      (jp.where(valid, height, 0.0)).reshape(h, w), 0.0, lax.add, (k, k), (1, 1), "SAME"
+    )
+    cnt = lax.reduce_window(vm, 0.0, lax.add, (k, k), (1, 1), "SAME")
+    hs = (hs / jp.maximum(cnt, 1.0)).reshape(-1)
+    sig_s = sigma / jp.sqrt(jp.maximum(cnt, 1.0)).reshape(-1)
+    # (and the pixel itself above protrusion_m: the window must not spread the mask onto the floor
+    # around the target)
+    smooth = (hs > cfg.protrusion_m + cfg.protrusion_noise_k * sig_s) & (height > cfg.protrusion_m)
+    above = above | smooth
   has_plane = support >= 0.25 * jp.maximum(jp.sum(sv), 1)
   near = pts[:, 2] <= cfg.max_depth_m
   m = valid & near & jp.where(has_plane, above, True)
-  return m.reshape(h, w), n, off, has_plane
+  return m.reshape(h, w), n, off, has_plane, support.astype(pts.dtype)
 
 
 def _dilate(mask: jax.Array) -> jax.Array:
@@ -233,6 +267,7 @@ def estimate(
   warm_valid: jax.Array,
   cfg: NearfieldConfig,
   colour_mask: jax.Array | None = None,
+  self_mask: jax.Array | None = None,
 ) -> NearfieldResult:
   """The near-field estimate of one cylinder-like target from one wrist depth image.
 
@@ -242,14 +277,18 @@ def estimate(
   length, diameter: () configured L and d, m. vertical_cam: (3,) world vertical in the camera frame
   (for the axis gate). pose_code: () POSES value. warm_pose: (4, 4) last accepted T_CO in this
   camera frame (tracking); warm_valid: () bool. colour_mask: (H, W) bool from a wrist RGB image, or
-  None. Returns a NearfieldResult; `accepted` False means no estimate (reason says why).
+  None. self_mask: (H, W) bool pixels that see the robot itself (Frames.wrist_self: the fingers,
+  too near for a depth return), or None: behind them nothing is known, so they never count as free
+  space. Returns a NearfieldResult; `accepted` False means no estimate (reason says why).
   """
   depth = jp.asarray(depth)
   h, w = depth.shape
   dtype = jp.float32
   seed_px = jp.asarray(seed_px, dtype)
   in_image = (seed_px[0] >= 0) & (seed_px[0] <= w - 1) & (seed_px[1] >= 0) & (seed_px[1] <= h - 1)
-  prot, plane_n, plane_off, has_plane = protrusion_and_plane(depth, intrinsics, cfg)
+  prot, plane_n, plane_off, has_plane, plane_support = _protrusion_plane_support(
+    depth, intrinsics, cfg
+  )
   if colour_mask is not None:
     prot = prot & colour_mask
   v, u = jp.meshgrid(jp.arange(h, dtype=dtype), jp.arange(w, dtype=dtype), indexing="ij")
@@ -300,16 +339,63 @@ def estimate(
   max_corr = jp.maximum(cfg.icp_max_corr_m, cfg.corr_noise_k * sigma)
   res = jax.vmap(fit)(inits)
   normals = _model_normals(model, length, radius)
+  if cfg.refine_iterations > 0:
+    refined = jax.vmap(
+      lambda p: refine_visible(
+        pts, valid, model, normals, p, sigma, max_corr, cfg.refine_iterations, length, radius
+      )
+    )(res.pose)
+    max_d2 = jp.square(max_corr)
+
+    def quality(p):
+      _, _, fit_, rmse_ = _correspondences(pts, valid, n_pts, model, p, max_d2, 1024)
+      return fit_, rmse_
+
+    fit_r, rmse_r = jax.vmap(quality)(refined)
+    res = res._replace(pose=refined, fitness=fit_r, inlier_rmse=rmse_r)
   tol = 3.0 * sigma + 0.01
 
-  def violation_of(pose):
-    seen_through = _free_space_violation(
-      pose, model, normals, depth, intrinsics, sigma, cfg.max_depth_m
+  def seen_through_of(pose):
+    return _free_space_violation(
+      pose, model, normals, depth, intrinsics, sigma, cfg.max_depth_m, self_mask
     )
+
+  def sunk_of(pose, tol_):
     # A resting object does not sink into the background surface it stands out of.
     height = geometry._matmul(geometry.transform_points(pose, model), plane_n) - plane_off
-    sunk = jp.where(has_plane, jp.mean(height < -tol), 0.0)
-    return seen_through + sunk
+    return jp.where(has_plane, jp.mean(height < -tol_), 0.0)
+
+  def violation_of(pose):
+    return seen_through_of(pose) + sunk_of(pose, tol)
+
+  if cfg.axial_steps > 1:
+    # The plane is fitted to hundreds of background pixels: its height error is far below the
+    # per-pixel noise (sigma / sqrt(support)).
+    sunk_tol = cfg.sunk_tol_m + 3.0 * sigma / jp.sqrt(jp.maximum(plane_support, 1.0))
+    sigma_ax = jp.maximum(sigma, z_mean / intrinsics[0, 0])
+    shifts = jp.linspace(-0.5, 0.5, cfg.axial_steps) * length
+
+    def place(pose):
+      z_loc = geometry.transform_points(_inv(pose), pts)[:, 2]
+
+      def cost(dz):
+        shifted = geometry._matmul(pose, jp.eye(4, dtype=dtype).at[2, 3].set(dz))
+        outside = jp.clip((jp.abs(z_loc - dz) - length / 2) / (3.0 * sigma_ax), 0.0, 1.0)
+        data = jp.sum(jp.where(valid, outside, 0.0)) / cnt
+        return data + seen_through_of(shifted) + sunk_of(shifted, sunk_tol), shifted
+
+      c, shifted = jax.vmap(cost)(shifts)
+      near_best = c <= jp.min(c) + cfg.axial_cost_tol
+      lo = jp.min(jp.where(near_best, shifts, jp.inf))
+      hi = jp.max(jp.where(near_best, shifts, -jp.inf))
+      return cost(0.5 * (lo + hi))[1]
+
+    placed = jax.vmap(place)(res.pose)
+    max_d2 = jp.square(max_corr)
+    fit_p, rmse_p = jax.vmap(
+      lambda p: _correspondences(pts, valid, n_pts, model, p, max_d2, 1024)[2:]
+    )(placed)
+    res = res._replace(pose=placed, fitness=fit_p, inlier_rmse=rmse_p)
 
   violation = jax.vmap(violation_of)(res.pose)
   n_h = inits.shape[0]
@@ -323,6 +409,40 @@ def estimate(
   pose = res.pose[best]
   fitness, rmse, converged = res.fitness[best], res.inlier_rmse[best], res.converged[best]
   free_space = violation[best]
+  supported = jp.array(False)
+  if cfg.support_max_deg > 0:
+    # A cylinder standing on the background surface it stands out of rests on its cap: its axis is
+    # that plane's normal. Where the fit's lower end touches the plane and leans less than
+    # support_max_deg, refit with the axis on the normal (translation only, then the axial search)
+    # and keep it unless the depth data reject it (range residuals: chi-square rise over
+    # support_chi2). Far away the depth noise leaves the lean toward the camera to few points
+    # (4-5 deg at 1 m for a 40 mm cylinder); the plane's normal comes from hundreds.
+    a0 = pose[:3, 2]
+    cos_n = jp.abs(jp.dot(a0, plane_n))
+    h_c = jp.dot(pose[:3, 3], plane_n) - plane_off
+    h_low = h_c - 0.5 * length * cos_n - radius * jp.sqrt(jp.maximum(1.0 - cos_n**2, 0.0))
+    contact = has_plane & (cos_n >= jp.cos(jp.deg2rad(cfg.support_max_deg)))
+    contact &= jp.abs(h_low) <= cfg.support_contact_m + 2.0 * sigma
+    c0 = pose[:3, 3] - (h_c - 0.5 * length) * plane_n
+    cand = geometry.pose_from_center_axis(c0, plane_n).astype(dtype)
+    cand = refine_visible(
+      pts, valid, model, normals, cand, sigma, max_corr, cfg.refine_iterations, length, radius, True
+    )
+    if cfg.axial_steps > 1:
+      cand = place(cand)
+    sig_r = jp.maximum(sigma, 1e-3)
+    rise = _ray_chi2(pts, valid, cand, radius, length, sig_r) - _ray_chi2(
+      pts, valid, pose, radius, length, sig_r
+    )
+    supported = contact & (rise <= cfg.support_chi2)
+    _, _, fit_c, rmse_c = _correspondences(
+      pts, valid, n_pts, model, cand, jp.square(max_corr), 1024
+    )
+    viol_c = violation_of(cand)
+    pose = jp.where(supported, cand, pose)
+    fitness = jp.where(supported, fit_c, fitness)
+    rmse = jp.where(supported, rmse_c, rmse)
+    free_space = jp.where(supported, viol_c, free_space)
   c_fit, a_fit = pose[:3, 3], pose[:3, 2]
 
   # Visible extent in the fitted object frame.
@@ -349,7 +469,11 @@ def estimate(
     (~in_image, "out_of_wrist_view"),
     (~seed_ok, "no_protrusion"),
     (n_pts < cfg.min_points, "too_few_points"),
-    (sigma > cfg.max_noise_frac * diameter, "too_noisy"),
+    (
+      (sigma > cfg.max_noise_frac * diameter)
+      | (sigma / jp.sqrt(jp.maximum(n_pts, 1)) > cfg.max_noise_se_frac * diameter),
+      "too_noisy",
+    ),
     (~converged, "not_converged"),
     (fitness < cfg.min_fitness, "low_fitness"),
     (rmse > cfg.max_rmse_m + cfg.rmse_noise_k * sigma, "high_rmse"),
@@ -374,6 +498,8 @@ def estimate(
     extent=extent,
     mask_px=mask_px,
     hypothesis=best.astype(jp.int32),
+    free_space=free_space,
+    supported=supported,
   )
 
 
@@ -388,10 +514,12 @@ def _model_normals(model: jax.Array, length, radius) -> jax.Array:
   return jp.where((rho >= radius * 0.999)[:, None], side, cap)
 
 
-def _free_space_violation(pose, model, normals, depth, intrinsics, sigma, max_range) -> jax.Array:
-  """Share of the model's camera-facing points (inside the image, nearer than max_range) that the
-  measured depth sees behind: measured > model z + 3 sigma + 1 cm, or no return around that pixel
-  at all (nothing is there within the sensor's range)."""
+def _free_space_violation(
+  pose, model, normals, depth, intrinsics, sigma, max_range, self_mask=None
+) -> jax.Array:
+  """Share of the model's camera-facing points (inside the image, nearer than max_range, not behind
+  the robot's own pixels `self_mask`) that the measured depth sees behind: measured > model z +
+  3 sigma + 1 cm, or no return around that pixel at all (nothing is there within the range)."""
   h, w = depth.shape
   p = geometry.transform_points(pose, model)
   n = geometry._matmul(normals, pose[:3, :3].T)
@@ -410,8 +538,115 @@ def _free_space_violation(pose, model, normals, depth, intrinsics, sigma, max_ra
   # No return anywhere in the neighbourhood (open water within range) is free space too.
   d = jp.where(jp.isfinite(d), d, jp.inf)
   test = facing & inside & (z < max_range)
+  if self_mask is not None:
+    own = lax.reduce_window(
+      jp.asarray(self_mask, bool), False, lax.bitwise_or, (3, 3), (1, 1), "SAME"
+    )
+    test = test & ~own[jp.clip(v, 0, h - 1), jp.clip(u, 0, w - 1)]
   behind = test & (d > z + 3.0 * sigma + 0.01)
   return jp.sum(behind) / jp.maximum(jp.sum(test), 1)
+
+
+def _rotvec(w: jax.Array) -> jax.Array:
+  """(3, 3) rotation of a rotation vector (Rodrigues)."""
+  th = jp.linalg.norm(w)
+  k = w / jp.maximum(th, 1e-12)
+  kx = jp.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]], w.dtype)
+  return jp.eye(3, dtype=w.dtype) + jp.sin(th) * kx + (1.0 - jp.cos(th)) * geometry._matmul(kx, kx)
+
+
+def ray_cylinder(dirs: jax.Array, pose: jax.Array, radius, length):
+  """First hits of rays from the camera origin with a finite solid cylinder (side and caps).
+
+  dirs: (N, 3) ray directions (need not be unit), camera frame. pose: (4, 4) T_CO of the cylinder
+  (its z axis the cylinder's axis, origin its centre). Returns (hit (N,) bool, t (N,) ray
+  parameter of the hit, normal (N, 3) outward unit normal there).
+  """
+  c, a = pose[:3, 3], pose[:3, 2]
+  da = geometry._matmul(dirs, a)
+  d_perp = dirs - da[:, None] * a
+  c_perp = c - jp.dot(c, a) * a
+  qa = jp.sum(jp.square(d_perp), -1)
+  qb = geometry._matmul(d_perp, c_perp)
+  qc = jp.dot(c_perp, c_perp) - jp.square(radius)
+  disc = jp.square(qb) - qa * qc
+  t_side = (qb - jp.sqrt(jp.maximum(disc, 0.0))) / jp.maximum(qa, 1e-12)
+  p_side = t_side[:, None] * dirs - c
+  ax_side = geometry._matmul(p_side, a)
+  side_ok = (disc >= 0) & (qa > 1e-12) & (t_side > 0) & (jp.abs(ax_side) <= length / 2)
+  n_side = (p_side - ax_side[:, None] * a) / radius
+  # The cap that faces the camera: the one whose outward normal points against the rays.
+  sgn = jp.where(jp.dot(c, a) > 0, -1.0, 1.0)
+  cap_c = c + sgn * 0.5 * length * a
+  t_cap = jp.dot(cap_c, a) / jp.where(jp.abs(da) > 1e-12, da, 1e-12)
+  off = t_cap[:, None] * dirs - cap_c
+  cap_ok = (jp.abs(da) > 1e-12) & (t_cap > 0) & (jp.sum(jp.square(off), -1) <= jp.square(radius))
+  t_cap = jp.where(cap_ok, t_cap, jp.inf)
+  t_side = jp.where(side_ok, t_side, jp.inf)
+  use_cap = t_cap < t_side
+  t = jp.minimum(t_cap, t_side)
+  normal = jp.where(use_cap[:, None], jp.broadcast_to(sgn * a, dirs.shape), n_side)
+  return jp.isfinite(t), jp.where(jp.isfinite(t), t, 0.0), normal
+
+
+def refine_visible(
+  pts, valid, model, normals, pose, sigma, max_corr, iterations, length, radius, lock_rotation=False
+):
+  """Point-to-plane refinement of an ICP pose with correspondences along the viewing rays.
+
+  Each iteration pairs every valid point with the first hit of its pixel's ray on the cylinder
+  (ray_cylinder), or, where the ray misses it, with the nearest model point among those facing the
+  camera, and solves the linearised point-to-plane least squares (Chen & Medioni 1992; Open3D's
+  TransformationEstimationPointToPlane) with Tukey weights at 4.685 max(sigma, 2 mm), damped
+  (Levenberg) for the unobservable roll about the axis. Why: a depth camera's error lies along the
+  ray; nearest-point pairs (ICP) match a point measured behind the visible surface to the back or
+  the rim of the model and one measured in front to the front surface, which pulls the fit toward
+  the camera once the noise is comparable to the radius (1.7 cm at 1 m, sigma 2 cm, d 4 cm).
+  lock_rotation (static): translation only. Returns the refined (4, 4) pose.
+  """
+  c = 4.685 * jp.maximum(sigma, 0.002)
+  lock = jp.array([1e9 if lock_rotation else 0.0] * 3 + [0.0] * 3)
+  dirs = pts / jp.maximum(jp.linalg.norm(pts, axis=-1, keepdims=True), 1e-9)
+
+  def body(_, pose):
+    rot, t = pose[:3, :3], pose[:3, 3]
+    mc = geometry._matmul(model, rot.T) + t
+    nc = geometry._matmul(normals, rot.T)
+    facing = jp.sum(nc * mc, axis=-1) < 0.0
+    d2 = geometry._pairwise_sq_dist(pts, mc)
+    d2 = jp.where(facing[None, :], d2, jp.inf)
+    idx = jp.argmin(d2, axis=-1)
+    dmin = jp.sqrt(jp.min(d2, axis=-1))
+    hit, t_hit, n_hit = ray_cylinder(dirs, pose, radius, length)
+    m = jp.where(hit[:, None], t_hit[:, None] * dirs, mc[idx])
+    n = jp.where(hit[:, None], n_hit, nc[idx])
+    dist = jp.where(hit, jp.linalg.norm(pts - m, axis=-1), dmin)
+    r = jp.sum((pts - m) * n, axis=-1)
+    u = jp.clip(jp.abs(r) / c, 0.0, 1.0)
+    w = jp.where(valid & (dist < max_corr), jp.square(1.0 - jp.square(u)), 0.0)
+    a = jp.concatenate([jp.cross(m, n), n], axis=-1)  # (N, 6): d r / d (omega, v)
+    ata = geometry._matmul((a * w[:, None]).T, a)
+    atb = geometry._matmul((a * w[:, None]).T, r)
+    lam = 1e-6 * jp.trace(ata) + 1e-12
+    damp = lam * (1.0 + lock.astype(ata.dtype))
+    x = jp.linalg.solve(ata + jp.diag(damp), atb)
+    ok = jp.all(jp.isfinite(x)) & (jp.sum(w) >= 6)
+    x = jp.where(ok, x, 0.0)
+    dr = _rotvec(x[:3])
+    upd = jp.eye(4, dtype=pose.dtype).at[:3, :3].set(dr).at[:3, 3].set(x[3:])
+    return geometry._matmul(upd, pose)
+
+  return lax.fori_loop(0, iterations, body, pose)
+
+
+def _ray_chi2(pts, valid, pose, radius, length, sigma):
+  """Sum over valid points of min((range residual / sigma)^2, 9): the measured range along each
+  pixel's ray against the model's first hit there (a miss counts 9, a 3-sigma outlier)."""
+  rng = jp.linalg.norm(pts, axis=-1)
+  dirs = pts / jp.maximum(rng, 1e-9)[:, None]
+  hit, t, _ = ray_cylinder(dirs, pose, radius, length)
+  r2 = jp.where(hit, jp.square((rng - t) / sigma), 9.0)
+  return jp.sum(jp.where(valid, jp.minimum(r2, 9.0), 0.0))
 
 
 def _inv(t: jax.Array) -> jax.Array:

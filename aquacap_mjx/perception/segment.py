@@ -164,9 +164,7 @@ def detect(
   if mask.any():
     _, _, raw_stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
     raw_px = int(raw_stats[1:, cv2.CC_STAT_AREA].max()) if len(raw_stats) > 1 else 0
-  k = int(cfg["open_kernel_px"])
-  if k > 1:
-    mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, np.ones((k, k), np.uint8)) > 0
+  mask = open_mask(mask, int(cfg["open_kernel_px"]))
   n, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
   fx = None if intrinsics is None else float(np.asarray(intrinsics)[0, 0])
   blobs = [_blob_metrics(labels, i, stats, cents, depth, fx) for i in range(1, n)]
@@ -199,6 +197,36 @@ def detect(
   return Detection(
     True, "ok", float(conf), best, labels == best.label, len(sized), contrast=contrast
   )
+
+
+def open_mask(mask: np.ndarray, k: int) -> np.ndarray:
+  """Morphological opening of a (H, W) bool mask with a k x k square: the union of the k x k squares
+  that lie inside the mask, pixels outside the image counting as inside (on every side, so a blob
+  at the border survives). Even k is not shifted (cv2.morphologyEx anchors an even kernel off
+  centre). k <= 1: unchanged."""
+  m = np.asarray(mask, bool)
+  if k <= 1:
+    return m.copy()
+  h, w = m.shape
+  p = np.pad(m, k - 1, constant_values=True).astype(np.uint8)
+  kernel = np.ones((k, k), np.uint8)
+  ero = cv2.erode(p, kernel, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+  out = cv2.dilate(
+    ero, kernel, anchor=(k - 1, k - 1), borderType=cv2.BORDER_CONSTANT, borderValue=0
+  )
+  return out[k - 1 : k - 1 + h, k - 1 : k - 1 + w] > 0
+
+
+def open_mask_jax(mask: jax.Array, k: int) -> jax.Array:
+  """open_mask in JAX (k static)."""
+  if k <= 1:
+    return mask
+  h, w = mask.shape
+  p = jp.pad(mask, k - 1, constant_values=True)
+  ero = jax.lax.reduce_window(p, True, jax.lax.bitwise_and, (k, k), (1, 1), "VALID")
+  full = ((k - 1, k - 1), (k - 1, k - 1))
+  out = jax.lax.reduce_window(ero, False, jax.lax.bitwise_or, (k, k), (1, 1), full)
+  return out[k - 1 : k - 1 + h, k - 1 : k - 1 + w]
 
 
 @functools.cache

@@ -7,7 +7,14 @@ see and what Frames holds.
 from aquacap_mjx.render.camera import CameraSpec, intrinsics, project
 from aquacap_mjx.render.optics import Optics
 from aquacap_mjx.render.optics import load as load_optics
-from aquacap_mjx.render.renderer import DEFAULT_FRONT, DEFAULT_WRIST, Frames, Renderer, env_data
+from aquacap_mjx.render.renderer import (
+  DEFAULT_FRONT,
+  DEFAULT_WRIST,
+  Frames,
+  Renderer,
+  env_data,
+  wrist_spec,
+)
 
 __all__ = [
   "DEFAULT_FRONT",
@@ -20,4 +27,5 @@ __all__ = [
   "intrinsics",
   "load_optics",
   "project",
+  "wrist_spec",
 ]

@@ -97,10 +97,25 @@ def pregrasp_vehicle_pos(init, standoff: float) -> tuple[float, float, float]:
   return tuple(float(v) for v in p)  # type: ignore[return-value]
 
 
+def with_arm_home(mj_model, qpos: np.ndarray) -> np.ndarray:
+  """qpos with the arm's joints at scene.ARM_HOME (the grasp pose; the task scenes start with the
+  arm stowed, and align_with_target moves it to this pose before closing in)."""
+  import mujoco
+
+  from aquacap_mjx.sim import scene
+
+  q = np.array(qpos, dtype=np.float64, copy=True)
+  for name, val in scene.ARM_HOME.items():
+    j = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, name)
+    if j >= 0:
+      q[mj_model.jnt_qposadr[j]] = val
+  return q
+
+
 def run(args: argparse.Namespace) -> int:
   import jax
 
-  from aquacap_mjx.render import CameraSpec, Renderer
+  from aquacap_mjx.render import CameraSpec, Renderer, wrist_spec
   from aquacap_mjx.sim import scene
   from aquacap_mjx.sim.world import World
   from aquacap_mjx.tasks import suite
@@ -140,12 +155,13 @@ def run(args: argparse.Namespace) -> int:
     qpos = scene.initial_qpos(
       world.scene, init.objects, pregrasp_vehicle_pos(init, args.standoff), init.vehicle_yaw_deg
     )
+    qpos = with_arm_home(world.mj_model, qpos)
   state = suite.reset_trial(world, init, qpos)
   (fw, fh), (ww, wh) = args.front, args.wrist
   r = Renderer(
     world,
     front=CameraSpec("front", fw, fh, max_range=30.0),
-    wrist=CameraSpec("wrist", ww, wh, min_range=0.07, max_range=2.0, rgb=True, depth_noise=True),
+    wrist=wrist_spec(ww, wh, rgb=True),
     optics=args.optics,
     snow=not args.no_noise,
     noise=not args.no_noise,

@@ -16,7 +16,9 @@ VARIED_MODEL_FIELDS) are honoured when that model is passed.
 Frames (all camera poses in the OpenCV optical frame: x right, y down, z forward):
   rgb (H, W, 3) uint8 front camera; front_depth (H, W) f32 z-depth m, noise-free, 0 = no return;
   wrist_depth (Hw, Ww) f32 z-depth m with sensor noise and holes, 0 = invalid; wrist_rgb (Hw, Ww, 3)
-  uint8 or None; front_seg, wrist_seg (H, W) int32 geom id, -1 = water (grading/debug only); K_front,
+  uint8 or None; wrist_self (Hw, Ww) bool: pixels that see the robot itself (the gripper's fingers,
+  nearer than the depth range), the self-filter a robot computes from its own model and joint
+  state; front_seg, wrist_seg (H, W) int32 geom id, -1 = water (grading/debug only); K_front,
   K_wrist (3, 3); T_world_front, T_world_wrist (4, 4) camera -> world NED; T_body_wrist (4, 4)
   camera -> vehicle body FRD (arm kinematics through MuJoCo's forward kinematics).
 
@@ -44,9 +46,25 @@ from aquacap_mjx.render import raycast
 from aquacap_mjx.render.camera import CameraSpec
 
 DEFAULT_FRONT = CameraSpec("front", 160, 120, min_range=0.0, max_range=30.0, rgb=True)
+_DEPTH = optics_lib.optics_data()["depth"]
+# The wrist depth camera the agent's observation uses (perception's near-field geometry is tuned and
+# tested at this resolution); range limits from the sensor's figures, optics.toml [depth].
 DEFAULT_WRIST = CameraSpec(
-  "wrist", 96, 72, min_range=0.07, max_range=2.0, rgb=False, depth_noise=True
+  "wrist",
+  192,
+  144,
+  min_range=float(_DEPTH["min_range"]),
+  max_range=float(_DEPTH["max_range"]),
+  rgb=False,
+  depth_noise=True,
 )
+
+
+def wrist_spec(width: int = 192, height: int = 144, *, rgb: bool = False) -> CameraSpec:
+  """DEFAULT_WRIST at another resolution (and with a colour image when rgb)."""
+  return dataclasses.replace(DEFAULT_WRIST, width=int(width), height=int(height), rgb=bool(rgb))
+
+
 VISIBLE_GROUPS = (0, 1, 2)
 
 
@@ -66,6 +84,7 @@ class Frames:
   T_world_wrist: jax.Array
   T_body_wrist: jax.Array
   wrist_rgb: jax.Array | None = None
+  wrist_self: jax.Array | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,6 +140,11 @@ class Renderer:
     self._home_qpos = getattr(getattr(world, "scene", None), "home_qpos", None)
     # T_body_wrist is relative to the vehicle; a model without one gives it relative to the world.
     self.vehicle_body = max(int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "vehicle")), 0)
+    # The robot's own geoms (vehicle and arm: the vehicle's kinematic tree), for the self mask.
+    root = np.asarray(m.body_rootid)
+    self._robot_geoms = np.zeros(m.ngeom + 1, dtype=bool)  # last entry: water (-1)
+    if self.vehicle_body > 0:
+      self._robot_geoms[:-1] = root[np.asarray(m.geom_bodyid)] == root[self.vehicle_body]
 
     groups: dict[int, list[int]] = {}
     unsupported = []
@@ -306,6 +330,7 @@ class Renderer:
       T_world_wrist=out["T_world_wrist"],
       T_body_wrist=t_bw,
       wrist_rgb=out["wrist_rgb"],
+      wrist_self=jp.asarray(self._robot_geoms)[out["wrist_seg"]],
     )
 
   def _shade(self, c: _Cam, d, rot, pos, dirs, t, n, g, rgba, z, k_snow, k_noise, o):

@@ -115,7 +115,7 @@ def test_region_growing_separates_distractors():
   assert np.sum(f.wrist_seg == 6) > 50 and np.sum(f.wrist_seg == 7) > 50  # all three in view
   r, t_wo = _run(f, c.center, length=c.length, dia=c.diameter, pose="standing")
   assert bool(r.accepted)
-  assert int(r.mask_px) <= np.sum(f.wrist_seg == 5)
+  assert int(r.mask_px) <= 1.05 * np.sum(f.wrist_seg == 5)  # no distractor (each > 50 px)
   assert np.linalg.norm(t_wo[:3, 3] - c.center) < 0.01
   # Seeded on a distractor, the same image gives that distractor.
   r2, t2 = _run(f, others[0].center, length=c.length, dia=c.diameter, pose="standing")
@@ -242,7 +242,11 @@ def test_vmapped_batch_equals_single_calls():
     single = EST(
       *[jp.asarray(x) for x in a[:7]], jp.int32(a[7]), jp.asarray(a[8]), jp.asarray(a[9])
     )
-    np.testing.assert_allclose(np.asarray(batch.pose[i]), np.asarray(single.pose), atol=1e-4)
+    # The observable part of the pose (the roll about a cylinder's axis is arbitrary), to float32
+    # rounding carried through the discrete choices (hypothesis, axial grid): 2 mm, 0.3 deg.
+    pb, ps = np.asarray(batch.pose[i]), np.asarray(single.pose)
+    np.testing.assert_allclose(pb[:3, 3], ps[:3, 3], atol=2e-3)
+    assert abs(float(np.dot(pb[:3, 2], ps[:3, 2]))) > np.cos(np.radians(0.3))
     assert int(batch.reason[i]) == int(single.reason)
 
 
@@ -250,3 +254,20 @@ def test_config_reads_the_data_file():
   assert CFG.depth_sigma_per_m2 > 0 and CFG.min_points >= 10
   with pytest.raises(TypeError):
     nearfield.NearfieldConfig(**{"nonsense": 1})  # type: ignore[arg-type]
+
+
+def test_leaning_cylinder_is_not_put_upright():
+  # The support refit (axis on the floor's normal) must not hide a real lean: an 8 deg lean within
+  # support_max_deg, resting on its rim, seen from 0.45 m, where the depth data reject upright.
+  tilt = np.radians(8.0)
+  axis = np.array([np.sin(tilt), 0.0, -np.cos(tilt)])
+  length, dia = 0.15, 0.04
+  h = 0.5 * length * np.cos(tilt) + 0.5 * dia * np.sin(tilt)
+  c = synth.Cyl(np.array([1.0, 0.0, FLOOR - h]), axis, length, dia, scene.COLORS["red"][:3], 5)
+  wrist = _wrist_view(c.center, 0.45, 30.0, azimuth_deg=90.0)
+  f = synth.frames(wrist, wrist, [c], wrist_size=WRIST)
+  r, t_wo = _run(f, c.center, length=c.length, dia=c.diameter, pose="standing")
+  assert bool(r.accepted), nearfield.REASONS[int(r.reason)]
+  assert not bool(r.supported)
+  assert _axis_err(t_wo[:3, 2], c.axis) < 3.0
+  assert np.linalg.norm(t_wo[:3, 3] - c.center) < 0.01

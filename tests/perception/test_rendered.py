@@ -32,25 +32,40 @@ def perceptions():
 
 def _errors(obs, p, a):
   pos = np.linalg.norm(np.asarray(obs["position"]) - p)
-  ax = np.degrees(np.arccos(min(1.0, abs(float(np.dot(obs["axis"], a))))))
+  axis = np.asarray(obs["axis"], np.float64)
+  axis = axis / np.linalg.norm(axis)  # the observation rounds it to 3 decimals
+  ax = np.degrees(np.arccos(min(1.0, abs(float(np.dot(axis, a))))))
   return pos, ax
 
 
+RANGES = (0.3, 0.5, 0.7, 1.0)
+# The lying pipe is taken from above: its pre-grasp view rises with the range (about 15 deg down).
+RISE = {"pick_pipe0_shallow": 0.25}
+
+
+def _at_range(task_id, range_m, **kw):
+  """Frames with the wrist camera range_m from the target's centre (checked by kinematics)."""
+  rise = RISE.get(task_id, 0.0) * range_m
+  s = rendered.standoff_for_range(task_id, range_m, rise=rise)
+  out = rendered.frames(task_id, standoff=s, rise=rise, wrist=WRIST, **kw)
+  f, p = out[0], out[3]
+  rng = np.linalg.norm(np.asarray(f.T_world_wrist, np.float64)[:3, 3] - p)
+  assert abs(rng - range_m) < 2e-3, rng
+  return out
+
+
+@pytest.mark.parametrize("range_m", RANGES)
 @pytest.mark.parametrize(
-  "task_id,standoff",
-  [
-    ("pick_redx_shallow", 0.25),
-    ("pick_redx_shallow", 0.4),
-    ("pick_bluex_factory", 0.3),
-    ("pick_pipe0_shallow", 0.3),
-    ("pick_pipe1_factory", 0.3),
-  ],
+  "task_id", ["pick_redx_shallow", "pick_bluex_factory", "pick_pipe1_factory", "pick_pipe0_shallow"]
 )
-def test_accuracy_in_clear_water(perceptions, task_id, standoff):
-  f, w, task, p, a = rendered.frames(task_id, standoff=standoff, optics="clear", wrist=WRIST)
-  obs, it = perceptions(task).target(f, key=(task_id, standoff))
+def test_accuracy_by_range_in_clear_water(perceptions, task_id, range_m):
+  # The issue's bounds at 0.3-1.0 m from the wrist camera: position < 2 cm, axis < 5 deg, scored
+  # against the sim's object pose.
+  f, w, task, p, a = _at_range(task_id, range_m, optics="clear")
+  obs, it = perceptions(task).target(f, key=(task_id, range_m))
   assert obs["quality"]["accepted"], obs["quality"]
   pos, ax = _errors(obs, p, a)
+  print(f"{task_id} {range_m} m: position {pos * 100:.2f} cm, axis {ax:.2f} deg")
   assert pos < 0.02 and ax < 5.0, (pos, ax)
   # T_BO = T_BC T_CO agrees with the world pose through the vehicle's pose.
   t_wb = np.asarray(f.T_world_wrist, np.float64) @ np.linalg.inv(
