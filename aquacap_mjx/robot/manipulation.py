@@ -14,8 +14,9 @@ configured estimate source (perception; ground truth only when the privileged so
 which every result records as data["estimate_source"]).
 
 Grasp geometry. A standing target (axis within 45 deg of vertical) is taken from the side: the
-approach axis points forward (about 15 deg up in the arm's home pose), the fingers close across the
-target horizontally. A lying target is taken from above: the approach axis points down, the vehicle
+approach axis points forward (about 15 deg up in the arm's home pose, scene.ARM_HOME; the task
+scenes start stowed, scene.ARM_STOW, out of the front camera's line of sight), the fingers close
+across the target horizontally. A lying target is taken from above: the approach axis points down, the vehicle
 heads along the target's axis so the fingers close across it. In both the gripper first stops
 `PREGRASP` m short of the target (behind it along the approach, or above it) and then moves in along
 a straight line of IK waypoints, re-solved from the latest vehicle pose and estimate at each one.
@@ -49,14 +50,18 @@ TOP_APPROACH_FRD = (0.0, 0.0, 1.0)
 STANDING_COS = math.cos(math.radians(45.0))  # |axis . down| above this: a standing target
 PREGRASP = 0.08  # m: the gripper stops this far short of the target before moving in
 # m: the grasp centre goes this far past the target's axis along the approach, so the object sits
-# nearer the palm than the pads' middle (still on their straight part, +-6.5 mm): held objects
-# creep outwards along the approach (MuJoCo's soft friction under the pads' contact-normal error),
-# and this leaves them 10 mm of straight pad instead of 6.5 mm.
+# nearer the palm than the pads' middle (still on their straight part, +-6.5 mm). It was set against
+# an outward creep that came from MJX's capsule-cylinder contact (sim/collide.py now replaces it);
+# kept because the holds below were measured with it (red target: 3.9 mm of slip, mostly down,
+# over 20 s lifted).
 GRASP_DEPTH = 0.0035
 WAYPOINT_STEP = 0.02  # m between IK waypoints on a straight end-effector path
 ALIGN_TOLERANCE = 0.01  # m: grasp centre within this of the goal counts as aligned
 FINE_TOLERANCE = 0.001  # m: a final residual above this gets one corrective step
 ARM_TOLERANCE = 0.03  # rad: an arm command is done when every joint is this close
+# rad: a straight-line waypoint (2 cm) never needs more joint motion on one elbow branch; more means
+# the IK found the target on another branch only
+BRANCH_SWING = 1.0
 ARM_WAYPOINT_TOLERANCE = 0.06  # rad: intermediate waypoints need not settle
 GRIPPER_TOLERANCE = 0.002  # m of opening
 SQUEEZE_SETTLE = 0.3  # s of sim time after the fingers stop, before reading the grasp
@@ -224,6 +229,14 @@ class ManipulationAPI:
     d = self._data() if d is None else d
     return arm_lib.solve_ik(k.mjx_model, k.arm, d, target_frd, approach, wrist_roll=wrist_roll)
 
+  def _ik_from(self, target_frd, q_ref, wrist_roll=None) -> arm_lib.IKSolution:
+    """IK for target_frd on the elbow branch of joints q_ref: least joint motion from q_ref."""
+    k = self._mk()
+    d = self._data()
+    adr = jax.numpy.asarray(k.arm.qpos_adr)
+    ref = d.replace(qpos=d.qpos.at[adr].set(jax.numpy.asarray(q_ref, d.qpos.dtype)))
+    return arm_lib.solve_ik(k.mjx_model, k.arm, ref, target_frd, None, wrist_roll=wrist_roll)
+
   def _line(
     self,
     name: str,
@@ -251,6 +264,15 @@ class ManipulationAPI:
       sol = self._ik(wp, None, wrist_roll, d)
       if not sol.reachable:
         return _result(False, f"unreachable: {sol.reason}", {"grasp_center_m": dist}, 0.0, {}), dist
+      q_now = np.asarray(arm_lib.arm_joints(self._mk().arm, d.qpos))
+      swing = float(np.max(np.abs(np.asarray(sol.joints)[:3] - q_now[:3])))
+      if swing > BRANCH_SWING:
+        # Off the current branch: the arm would swing through the workspace (and the target).
+        reason = (
+          f"unreachable: the straight line leaves the arm's current elbow branch at "
+          f"{np.round(wp, 3).tolist()} m (a {swing:.2f} rad swing)"
+        )
+        return _result(False, reason, {"grasp_center_m": dist}, 0.0, {}), dist
       left = timeout_end - self._now()
       if left <= 0.05:
         return _result(False, "timeout", {"grasp_center_m": dist}, 0.0, {}), dist
@@ -354,8 +376,10 @@ class ManipulationAPI:
     set-point): e = base yaw (0..6.3, pi faces forward), d = shoulder (0..3.8), c = elbow
     (0..3.5), b = wrist roll (0..6.2; turns the gripper about its approach axis). The servos move at
     most 0.5 rad/s. Done when every joint is within `tolerance` rad (0.005..0.3). Refused (ok False)
-    if the grasp centre would end inside the hull. Result data: arm_q (rad), grasp_center_frd (m,
-    vehicle body FRD), gripper."""
+    if the grasp centre would end inside the hull. Task scenes start with the arm stowed below the
+    front camera's view (e, d, c, b = pi, 0.3, 1.8, 2.094; grasp centre (0.55, 0, 0.20) m);
+    align_with_target brings it to the grasp pose itself. Result data: arm_q (rad),
+    grasp_center_frd (m, vehicle body FRD), gripper."""
     k = self._mk()
     q = self._arm_setpoint().copy()
     lo, hi = np.asarray(k.arm.lower), np.asarray(k.arm.upper)
@@ -524,8 +548,14 @@ class ManipulationAPI:
         {**data, "gripper": self._gripper()},
       )
     # Arm to the grasp pose's pre-grasp point first (the vehicle has not moved yet: a body-frame
-    # goal), then the vehicle.
-    sol = self._ik(arm_pre, app)
+    # goal), then the vehicle. The elbow branch is the one that takes the target with the wanted
+    # approach; the pre-grasp point is solved on that branch (least motion from the grasp joints).
+    # Picking the branch at the pre-grasp point instead chose the arm flipped over the top (E + pi)
+    # there, whose approach is nearer horizontal, and the move in then swung it back (7-10 s, often
+    # "pre-grasp: timeout"; measured in pick_red_shallow trial 0 and on pipe1).
+    sol = self._ik(grasp_frd, app)
+    if sol.reachable and mode == "side":
+      sol = self._ik_from(arm_pre, sol.joints)
     if not sol.reachable:
       return _result(
         False,

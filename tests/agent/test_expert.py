@@ -65,12 +65,6 @@ def test_expert_refuses_estimates_that_are_not_ground_truth():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-  reason="measured 2026-12-13 on CPU: in pick_red_shallow trial 0 the target slides ~2.5 cm/s "
-  "across the floor (0.8 m in 36 s with the vehicle only holding station), so align_with_target "
-  "chases it out of the arm's reach; open physics/task issue, see the expert's report",
-  strict=False,
-)
 def test_expert_picks_up_the_red_cylinder():
   from aquacap_mjx.eval import trial as trial_lib
 
