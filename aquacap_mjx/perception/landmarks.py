@@ -11,7 +11,9 @@ Owns the "landmarks" field of the structured observation (CONTRACTS.md section 2
               area) is ranged by the front depth (median of its back-projected points) or, beyond
               the depth's range, by the known size (range = f * size / pixels). A floating
               landmark (`max_depth_m`, the boat) must be seen at the surface: a grey water tower
-              below it is not the boat.
+              below it is not the boat (and `min_depth_m` keeps the boat from being the tower).
+              A grey landmark counts only pixels with a depth return beyond the vehicle's own
+              arm: after white balance the open water is grey too, and so is the arm.
   LandmarkFilter
               per env and static landmark: detections fused into position hypotheses by inverse
               variance (sigma grows with range, so a near view outweighs many far ones); a detection
@@ -139,6 +141,19 @@ def landmark_max_depth(key: str) -> float | None:
   return None if d is None else float(d)
 
 
+def landmark_colours(key: str, colour: str) -> tuple[str, ...]:
+  """The landmark's mask colours: its colour and perception.toml `extra_colours` (a brown or rust
+  hull spreads over the orange and red ranges after water and white balance)."""
+  extra = vocab.data()["landmarks"].get(key, {}).get("extra_colours", [])
+  return (colour, *(str(c) for c in extra if c != colour))
+
+
+def landmark_min_depth(key: str) -> float | None:
+  """perception.toml `min_depth_m` of a landmark (one standing well below the surface), or None."""
+  d = vocab.data()["landmarks"].get(key, {}).get("min_depth_m")
+  return None if d is None else float(d)
+
+
 def detect(bal, depth, k, t_wf, lm: vocab.LandmarkSpec, above) -> np.ndarray | None:
   """World position (3,) NED of the landmark in one frame, or None (see the module doc)."""
   hit = detect_points(bal, depth, k, t_wf, lm, above)
@@ -150,7 +165,15 @@ def detect_points(
 ) -> tuple[np.ndarray, np.ndarray] | None:
   """(world position (3,), world points (N, 3) of the kept blob, N = 0 when size-ranged), or None."""
   depth = np.asarray(depth)
-  mask = segment.colour_mask(bal, lm.colour)
+  colours = landmark_colours(lm.key, lm.colour)
+  mask = segment.colour_mask(bal, colours[0])
+  for c in colours[1:]:
+    mask |= segment.colour_mask(bal, c)
+  unsaturated = vocab.colours()[lm.colour].sat_min <= 0
+  if unsaturated or len(colours) > 1:
+    # Grey is also the open water (and the grey arm), and the red range catches speckle in the
+    # water: only surfaces beyond the arm count.
+    mask &= (depth > OWN_BODY_M) & np.isfinite(depth)
   if above is not None and lm.height_m >= 0.2:
     mask &= above | ~(depth > 0)
   n, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
@@ -159,6 +182,7 @@ def detect_points(
   min_area = int(vocab.segmentation_config()["min_area_px"])
   max_extent, moving = landmark_limits(lm.key)
   max_depth = landmark_max_depth(lm.key)
+  min_depth = landmark_min_depth(lm.key)
   grown_labels = None
   if max_extent is not None and len(neighbour_colours(lm.colour)) > 1:
     grown = mask.copy()
@@ -176,15 +200,21 @@ def detect_points(
     blob = labels == i
     pts = _backproject(depth, k, blob)
     if len(pts) < 5:  # beyond the depth's range: size ranging, no extent test possible
+      if unsaturated or len(colours) > 1:
+        continue
       w, h = stats[i, cv2.CC_STAT_WIDTH], stats[i, cv2.CC_STAT_HEIGHT]
       z = k[0, 0] * max(lm.width_m / max(w, 1), lm.height_m / max(h, 1))
       u, v = cents[i]
       p = _to_world(t_wf, np.linalg.inv(k) @ np.array([u, v, 1.0]) * z)
-      if max_depth is not None and p[2] > max_depth:
+      if (max_depth is not None and p[2] > max_depth) or (
+        min_depth is not None and p[2] < min_depth
+      ):
         continue
       return p, np.zeros((0, 3))
     p = _to_world(t_wf, np.median(pts, axis=0))
     if max_depth is not None and p[2] > max_depth:  # a floating landmark is at the surface
+      continue
+    if min_depth is not None and p[2] < min_depth:  # a structure on the floor is not a boat
       continue
     if max_extent is not None:
       region = blob

@@ -233,3 +233,35 @@ def test_an_extended_structure_cut_in_two_is_one_sighting_without_its_far_leg():
   crown = np.array([2.5 - 0.08, 0.0, 2.84])  # nearest point of the near pipe (straight ahead)
   assert out["seen"]["nearest_m"] == pytest.approx(np.linalg.norm(crown - cam), abs=0.25)
   assert out["seen"]["top_depth_m"] == pytest.approx(2.84, abs=0.05)
+
+
+def test_a_grey_landmark_is_a_surface_beyond_the_arm_not_the_open_water():
+  # After white balance the open water is grey, and so is the arm in front of the lens: a grey
+  # landmark counts only pixels with a depth return beyond the arm. Frames built by hand: grey
+  # everywhere, a surface 6 m ahead in one block, the arm 0.5 m ahead in another, no return
+  # elsewhere (open water).
+  import types
+
+  tower = dataclasses.replace(vocab.landmark_specs()["water_tower"], height_m=0.1)  # no floor test
+  k = synth.intrinsics(160, 120, 80.0)
+  rng = np.random.default_rng(0)
+  rgb = np.clip(128 + rng.normal(0, 3, (120, 160, 3)), 0, 255).astype(np.uint8)
+  depth = np.zeros((120, 160), np.float32)
+  depth[20:50, 100:140] = 6.0  # the structure, up right
+  depth[80:120, 60:100] = 0.5  # the arm, low centre
+  pose = np.eye(4)
+  pose[:3, 3] = [0.0, 0.0, 5.0]  # camera frame = world axes, 5 m deep (the tower's min depth 2 m)
+  f = types.SimpleNamespace(rgb=rgb, front_depth=depth, K_front=k, T_world_front=pose)
+  per = estimates.Perception("Go to the water tower", landmarks={"water_tower": tower})
+  out = per.landmarks(f)["water_tower"]
+  assert out["visible"]
+  v, u = np.mgrid[20:50, 100:140]
+  centre = np.linalg.inv(k) @ np.array([u.mean(), v.mean(), 1.0]) * 6.0 + pose[:3, 3]
+  assert np.asarray(out["position"]) == pytest.approx(centre, abs=0.1)
+  depth[20:50, 100:140] = 0.0  # only the arm and open water left: nothing
+  assert not per.landmarks(f)["water_tower"]["visible"]
+
+
+def test_a_hull_is_looked_for_in_its_extra_colours():
+  assert landmarks.landmark_colours("ship", "orange") == ("orange", "red")
+  assert landmarks.landmark_colours("charge_station", "yellow") == ("yellow",)
