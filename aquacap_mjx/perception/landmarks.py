@@ -160,10 +160,21 @@ def detect(bal, depth, k, t_wf, lm: vocab.LandmarkSpec, above) -> np.ndarray | N
   return None if hit is None else hit[0]
 
 
+def world_depth(depth, k, t_wf) -> np.ndarray:
+  """(H, W) world NED z of each front-depth pixel (NaN without a return)."""
+  depth = np.asarray(depth)
+  z = np.full(depth.shape, np.nan)
+  v, u = np.nonzero((depth > 0) & np.isfinite(depth))
+  if len(v):
+    z[v, u] = _to_world(t_wf, _backproject(depth, k, (depth > 0) & np.isfinite(depth)))[:, 2]
+  return z
+
+
 def detect_points(
-  bal, depth, k, t_wf, lm: vocab.LandmarkSpec, above
+  bal, depth, k, t_wf, lm: vocab.LandmarkSpec, above, zimg: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray] | None:
-  """(world position (3,), world points (N, 3) of the kept blob, N = 0 when size-ranged), or None."""
+  """(world position (3,), world points (N, 3) of the kept blob, N = 0 when size-ranged), or None.
+  zimg: world_depth of the frame (computed here when None and a depth band applies)."""
   depth = np.asarray(depth)
   colours = landmark_colours(lm.key, lm.colour)
   mask = segment.colour_mask(bal, colours[0])
@@ -176,13 +187,23 @@ def detect_points(
     mask &= (depth > OWN_BODY_M) & np.isfinite(depth)
   if above is not None and lm.height_m >= 0.2:
     mask &= above | ~(depth > 0)
-  n, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
-  if n <= 1:
-    return None
   min_area = int(vocab.segmentation_config()["min_area_px"])
   max_extent, moving = landmark_limits(lm.key)
   max_depth = landmark_max_depth(lm.key)
   min_depth = landmark_min_depth(lm.key)
+  if min_depth is not None or max_depth is not None:
+    # Pixels outside the landmark's depth band are something else (the floor and legs under a
+    # tower's tank, the tower under a boat); pixels without a return keep their chance (size).
+    zimg = world_depth(depth, k, t_wf) if zimg is None else zimg
+    band = np.ones(mask.shape, bool)
+    if min_depth is not None:
+      band &= ~(zimg < min_depth)
+    if max_depth is not None:
+      band &= ~(zimg > max_depth)
+    mask &= band
+  n, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
+  if n <= 1:
+    return None
   grown_labels = None
   if max_extent is not None and len(neighbour_colours(lm.colour)) > 1:
     grown = mask.copy()

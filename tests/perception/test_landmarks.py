@@ -250,15 +250,20 @@ def test_a_grey_landmark_is_a_surface_beyond_the_arm_not_the_open_water():
   depth[20:50, 100:140] = 6.0  # the structure, up right
   depth[80:120, 60:100] = 0.5  # the arm, low centre
   pose = np.eye(4)
-  pose[:3, 3] = [0.0, 0.0, 5.0]  # camera frame = world axes, 5 m deep (the tower's min depth 2 m)
+  pose[:3, :3] = [[0, 0, 1], [1, 0, 0], [0, 1, 0]]  # looking north, level (optical -> NED)
+  pose[:3, 3] = [0.0, 0.0, 5.0]  # 5 m deep: the block is in the tank's 2..7.5 m depth band
   f = types.SimpleNamespace(rgb=rgb, front_depth=depth, K_front=k, T_world_front=pose)
   per = estimates.Perception("Go to the water tower", landmarks={"water_tower": tower})
   out = per.landmarks(f)["water_tower"]
   assert out["visible"]
   v, u = np.mgrid[20:50, 100:140]
-  centre = np.linalg.inv(k) @ np.array([u.mean(), v.mean(), 1.0]) * 6.0 + pose[:3, 3]
+  centre = (
+    pose[:3, :3] @ (np.linalg.inv(k) @ np.array([u.mean(), v.mean(), 1.0]) * 6.0) + pose[:3, 3]
+  )
   assert np.asarray(out["position"]) == pytest.approx(centre, abs=0.1)
   depth[20:50, 100:140] = 0.0  # only the arm and open water left: nothing
+  assert not per.landmarks(f)["water_tower"]["visible"]
+  depth[100:120, 0:40] = 6.0  # a surface low in the view, 8.2 m deep (the sand under the tank)
   assert not per.landmarks(f)["water_tower"]["visible"]
 
 
