@@ -375,7 +375,8 @@ def observe(
       extra["seen"] = {
         "bearing_deg": round(brg, 2),
         "nearest_m": round(float(np.percentile(np.linalg.norm(pts - cam, axis=1), 10)), 3),
-        "top_depth_m": round(float(np.percentile(pts[:, 2], 5)), 3),
+        # (the 20th percentile: a thin mast above the hull is not its top)
+        "top_depth_m": round(float(np.percentile(pts[:, 2], 20)), 3),
       }
     if tracker is not None and time_s is not None and not moving:
       rng = None if p is None else range_bearing(p, vehicle, t_wf)[0]

@@ -676,9 +676,10 @@ class RobotAPI(ManipulationAPI):
     "seen" entry: a wreck's hull, a pipe), hull-following: each step of step_m metres sideways to
     starboard while facing what is seen, moving in or out so the nearest seen surface stays
     `standoff` m away, at `height` m above the highest seen point. When it drops out of view the
-    vehicle turns to port (the way the structure went) until it is seen again. ok after the heading
-    has turned laps * 360 deg (data: turned_deg, steps); reason "target lost" when a full turn
-    finds nothing, "timeout" after `timeout` s of sim time."""
+    vehicle turns to port (the way the structure went) until it is seen again. ok after the vehicle
+    has gone laps times round the structure's estimated position (the swept angle about it, so a
+    small loop round a mast does not count as a lap; data: swept_deg, turned_deg, steps); reason
+    "target lost" when a full turn finds nothing, "timeout" after `timeout` s of sim time."""
     _finite("orbit_target", standoff, height, laps, step_m, speed, timeout)
     obs_fn = getattr(self._est, "observation", None)
     if obs_fn is None:
@@ -698,18 +699,25 @@ class RobotAPI(ManipulationAPI):
     t0 = self._b.sim_time(self._env)
     args = {"name": name, "standoff": standoff, "height": height, "laps": laps}
     lim = self.limits
-    turned, steps, lost_turns = 0.0, 0, 0
+    turned, swept, steps, lost_turns = 0.0, 0.0, 0, 0
     prev_yaw = math.degrees(self._yaw())
+    prev_az: float | None = None
     while True:
       left = timeout - (self._b.sim_time(self._env) - t0)
-      data = {"turned_deg": round(turned, 1), "steps": steps}
-      if abs(turned) >= 360.0 * laps:
+      data = {"swept_deg": round(swept, 1), "turned_deg": round(turned, 1), "steps": steps}
+      if abs(swept) >= 360.0 * laps:
         return self._summary("orbit_target", args, True, "ok", t0, data)
       if left <= 0:
         return self._summary("orbit_target", args, False, "timeout", t0, data)
       lm = (obs_fn(self._env).get("landmarks") or {}).get(name) or {}
       seen = lm.get("seen") if lm.get("visible") else None
       v, yaw = self._vehicle(), math.degrees(self._yaw())
+      if lm.get("position") is not None:  # the angle swept about the structure's estimate
+        c = lm["position"]
+        az = math.degrees(math.atan2(v[1] - c[1], v[0] - c[0]))
+        if prev_az is not None:
+          swept += _wrap180(az - prev_az)
+        prev_az = az
       if not seen:
         if lost_turns >= 12:
           return self._summary("orbit_target", args, False, "target lost", t0, data)

@@ -206,7 +206,7 @@ def test_orbit_circles_the_hull_at_the_standoff_and_height():
   robot = api_lib.RobotAPI(b, 0, HullSource(b))
   r = robot.orbit_target("wreck", standoff=2.0, height=1.0, laps=1.0, step_m=1.0, timeout=600)
   assert r.ok, r
-  assert abs(r.data["turned_deg"]) >= 360.0
+  assert abs(r.data["swept_deg"]) >= 360.0 and abs(r.data["turned_deg"]) >= 300.0
   # Once closed in (4 steps of at most 1 m), every point is 2 m +- 0.5 m off the surface, 1 m above
   # the top, and the track went all the way round the hull.
   track = [p for p, _ in b.track[4:]]
