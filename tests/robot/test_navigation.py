@@ -240,3 +240,23 @@ def test_orbit_needs_observations_and_checks_arguments():
   for kw in ({"standoff": 0.0}, {"laps": 0.0}, {"step_m": 9.0}, {"timeout": -1.0}):
     with pytest.raises(api_lib.RobotAPIError):
       robot.orbit_target("wreck", **kw)
+
+
+def test_a_loop_round_a_small_feature_is_not_a_lap():
+  # What the camera follows is a 0.3 m post 6 m from the structure's estimated middle (a mast
+  # off the hull's centre): circling it turns the heading round, but sweeps little about the
+  # structure, so it is no lap; the orbit runs on until its timeout.
+  class PostSource(HullSource):
+    def observation(self, env):
+      p = self.b.pos - np.array([6.0, 0.0, 0.0])
+      brg = math.degrees(math.atan2(-p[1], -p[0]) - self.b.yaw)
+      brg = (brg + 180.0) % 360.0 - 180.0
+      seen = {"bearing_deg": brg, "nearest_m": float(np.hypot(p[0], p[1])) - 0.3,
+              "top_depth_m": self.top}  # fmt: skip
+      lm = {"visible": abs(brg) <= 40.0, "position": [0.0, 0.0, self.top], "seen": seen}
+      return {"vehicle": {"clearance_m": 10.0}, "landmarks": {"wreck": lm}}
+
+  b = KinematicBackend([6.0, -2.5, 9.0], yaw_deg=90.0)  # 2.2 m off the post, facing it
+  r = api_lib.RobotAPI(b, 0, PostSource(b)).orbit_target("wreck", standoff=2.0, timeout=200)
+  assert not r.ok and r.reason == "timeout"
+  assert abs(r.data["turned_deg"]) >= 360.0 and abs(r.data["swept_deg"]) < 360.0
