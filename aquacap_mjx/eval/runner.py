@@ -5,7 +5,10 @@ trials depend on; hashed into run.json) and session metadata, the LLM client of 
 scheduling (per scene family one eval/trial.py TrialBatch of B envs whose workers refill their env
 from the family's queue as soon as a trial ends, longest time limits first), the per-trial record
 that goes to trials.jsonl (TrialBatch's record plus the agent's costs), progress display, and the
-summary, plot and canonical trials.jsonl at the end. Does not own a trial's lifecycle or grading
+summary, plot and canonical trials.jsonl at the end. Scene families run concurrently in one process
+(--jobs, default all): each family's TrialBatch has its own stepper thread and compiled programs,
+so one family's compile overlaps another's simulation and both cores stay busy; a trial depends on
+its own env's commands only, so this changes no record. Does not own a trial's lifecycle or grading
 (trial.py), the methods (METHODS registry), the metrics (tasks/metrics.py) or the file formats
 (store.py).
 
@@ -70,6 +73,9 @@ class EvalOptions:
   else privileged) | "privileged". batch: envs per scene family. tick_s, settle_s, after_s:
   TrialBatch's clock (config: they change outcomes). part: (I, N), this process runs trials
   k = I, I + N, ... of the suite order (several hosts: `aquacap compare --merge` joins the parts).
+  jobs: scene families run at once, each its own TrialBatch on its own threads (0: all; not
+  config: a trial depends on its own env's commands only). The CLI's default is 0; the library's
+  is 1 (scripts/bench_eval.py reads the stepper as one thread).
   """
 
   suite: str = "smoke"
@@ -85,6 +91,7 @@ class EvalOptions:
   settle_s: float = 0.5
   after_s: float = 10.0
   part: tuple[int, int] | None = None
+  jobs: int = 1
 
 
 def plan_trials(opts: EvalOptions) -> list[tuple[suite_lib.TaskSpec, int]]:
@@ -179,6 +186,7 @@ def session_metadata(opts: EvalOptions, devices: Mapping[str, Any]) -> dict[str,
     "jax": jax.__version__,
     "devices": dict(devices),
     "batch": opts.batch,
+    "jobs": opts.jobs,
     "command": " ".join(sys.argv),
   }
 
@@ -341,6 +349,16 @@ def finish_record(rec: Mapping[str, Any], opts: EvalOptions, uses_llm: bool) -> 
 # -- progress --------------------------------------------------------------------------------------
 
 
+_SAY_LOCK = threading.Lock()
+
+
+def _say(line: str) -> None:
+  """One whole line to stderr (families run on several threads)."""
+  with _SAY_LOCK:
+    sys.stderr.write(line + "\n")
+    sys.stderr.flush()
+
+
 class Progress:
   """trials done / successes / ETA / LLM calls in flight: a rich bar on a TTY's stderr, one line per
   trial on a non-TTY stderr, nothing when quiet."""
@@ -353,6 +371,7 @@ class Progress:
     self._t0 = time.monotonic()
     self._bar = None
     self._stop = threading.Event()
+    self._running: list[str] = []  # scene families running now
     self.tty = sys.stderr.isatty() and not quiet
     if self.tty:
       from rich.console import Console
@@ -386,10 +405,23 @@ class Progress:
       self._bar.update(self._task, llm=self._llm())
 
   def family(self, name: str, n: int) -> None:
+    """A scene family starts (several may run at once)."""
+    with self._lock:
+      self._running.append(name)
+      self._describe()
+    if self._bar is None and not self.quiet:
+      _say(f"aquacap eval: scene family {name}: {n} trials")
+
+  def family_done(self, name: str) -> None:
+    with self._lock:
+      if name in self._running:
+        self._running.remove(name)
+      self._describe()
+
+  def _describe(self) -> None:
     if self._bar is not None:
-      self._bar.update(self._task, description=f"trials ({name})")
-    elif not self.quiet:
-      print(f"aquacap eval: scene family {name}: {n} trials", file=sys.stderr, flush=True)
+      names = ", ".join(self._running)
+      self._bar.update(self._task, description=f"trials ({names})" if names else "trials")
 
   def trial(self, rec: Mapping[str, Any]) -> None:
     with self._lock:
@@ -401,11 +433,9 @@ class Progress:
         rate = (self.done - self.start_done) / max(time.monotonic() - self._t0, 1e-9)
         eta = (self.total - self.done) / rate if rate > 0 else float("inf")
         status = "ok" if rec.get("success") else f"FAIL ({rec.get('failure_reason')})"
-        print(
+        _say(
           f"[{self.done}/{self.total}] {rec.get('task')}#{rec.get('trial')} {status} "
-          f"sim {rec.get('duration_s')} s | ok {self.successes} | ETA {eta:.0f} s",
-          file=sys.stderr,
-          flush=True,
+          f"sim {rec.get('duration_s')} s | ok {self.successes} | ETA {eta:.0f} s"
         )
 
   def close(self) -> None:
@@ -465,12 +495,65 @@ def _shard_trial_batch(tb: Any, mesh: Any) -> None:
 def schedule(
   pending: Sequence[tuple[suite_lib.TaskSpec, int]],
 ) -> list[tuple[str, list[tuple[suite_lib.TaskSpec, int]]]]:
-  """Pending trials grouped by scene family (families in suite order); within a family the longest
-  time limits first (their envs are busy longest; short trials then fill the tail)."""
+  """Pending trials grouped by scene family; within a family the longest time limits first (their
+  envs are busy longest; short trials then fill the tail). Families with the most sim time to run
+  (the sum of their trials' time limits) first, ties in suite order: run_families starts them in
+  this order, so with fewer --jobs than families the long ones do not end up in the tail."""
   fams: dict[str, list[tuple[suite_lib.TaskSpec, int]]] = {}
   for t, i in pending:
     fams.setdefault(t.scene, []).append((t, i))
-  return [(f, sorted(items, key=lambda x: -x[0].time_limit_s)) for f, items in fams.items()]
+  order = sorted(fams, key=lambda f: -sum(t.time_limit_s for t, _ in fams[f]))
+  return [(f, sorted(fams[f], key=lambda x: -x[0].time_limit_s)) for f in order]
+
+
+def family_jobs(jobs: int, n_families: int) -> int:
+  """How many scene families run at once: `jobs` (0: all of them), at most one per family."""
+  if jobs < 0:
+    raise EvalError("--jobs must be >= 0 (0: every scene family at once)")
+  return max(1, min(jobs or n_families, n_families))
+
+
+def run_families(
+  families: Sequence[tuple[str, list[Any]]],
+  run_family: Callable[[str, list[Any]], None],
+  *,
+  jobs: int,
+  stopping: threading.Event | None = None,
+) -> None:
+  """Runs run_family(name, items) for every family, `jobs` of them at once (0: all) on daemon
+  threads, families started in the order given. A family that raises does not stop the others;
+  after all have ended the first error is raised again. An interrupt of the calling thread
+  (KeyboardInterrupt) propagates at once; the family threads are daemons and die with the
+  process."""
+  n = family_jobs(jobs, len(families))
+  if n == 1:
+    for name, items in families:
+      run_family(name, items)
+    return
+  slots = threading.Semaphore(n)
+  errors: list[BaseException] = []
+  threads = []
+
+  def one(name: str, items: list[Any]) -> None:
+    try:
+      if stopping is None or not stopping.is_set():
+        run_family(name, items)
+    except BaseException as e:  # noqa: BLE001 (re-raised by the caller's thread below)
+      errors.append(e)
+    finally:
+      slots.release()
+
+  for name, items in families:
+    while not slots.acquire(timeout=0.5):  # a timeout keeps the caller interruptible
+      pass
+    t = threading.Thread(target=one, args=(name, items), name=f"aquacap-family-{name}", daemon=True)
+    threads.append(t)
+    t.start()
+  for t in threads:
+    while t.is_alive():
+      t.join(timeout=0.5)
+  if errors:
+    raise errors[0]
 
 
 def run_eval(
@@ -499,6 +582,8 @@ def run_eval(
     out_dir = Path(out_dir) / f"part-{jax.process_index()}-of-{jax.process_count()}"
   if opts.batch < 1:
     raise EvalError("--batch must be at least 1")
+  if opts.jobs < 0:
+    raise EvalError("--jobs must be >= 0 (0: every scene family at once)")
   if opts.estimates not in ("auto", "privileged"):
     raise EvalError("--estimates must be auto or privileged")
   out_dir = Path(out_dir)
@@ -554,45 +639,58 @@ def run_eval(
   estimates = est if est is not None else "privileged"
   t0 = time.monotonic()
   timing = {"setup_s": 0.0, "run_s": 0.0}
+  timing_lock = threading.Lock()
   ran = 0
   runner_errors: list[str] = []
-  try:
-    for family, items in schedule(pending):
-      prog.family(family, len(items))
-      b = min(opts.batch, len(items))
-      if mesh is not None:
-        b = sharding.padded_size(b, mesh)
-      ts = time.monotonic()
-      tb = trial_batch_cls(
-        items,
-        estimates=estimates,
-        batch_size=b,
-        tick_s=opts.tick_s,
-        settle_s=opts.settle_s,
-        after_s=opts.after_s,
-      )
-      if mesh is not None and tb.num_envs % sharding.num_shards(mesh) == 0:
-        _shard_trial_batch(tb, mesh)
+  stopping = threading.Event()  # set when run_eval leaves (an interrupt): later records are dropped
+
+  def on_record(rec: Mapping[str, Any]) -> None:
+    if stopping.is_set():
+      return
+    if rec.get("ended_by") == "error":
+      # The trial runner itself failed (not the method, not the physics): not a result. It
+      # is left out of trials.jsonl, so the run stays incomplete and a rerun retries it.
+      runner_errors.append(f"{rec.get('task')}#{rec.get('trial')}: {rec.get('failure_reason')}")
+      if not quiet:
+        _say(f"aquacap eval: {runner_errors[-1]}")
+      return
+    r = finish_record(rec, opts, uses_llm)
+    if st.append(r):
+      prog.trial(r)
+
+  def run_family(family: str, items: list[tuple[suite_lib.TaskSpec, int]]) -> None:
+    nonlocal ran
+    prog.family(family, len(items))
+    b = min(opts.batch, len(items))
+    if mesh is not None:
+      b = sharding.padded_size(b, mesh)
+    ts = time.monotonic()
+    tb = trial_batch_cls(
+      items,
+      estimates=estimates,
+      batch_size=b,
+      tick_s=opts.tick_s,
+      settle_s=opts.settle_s,
+      after_s=opts.after_s,
+    )
+    if mesh is not None and tb.num_envs % sharding.num_shards(mesh) == 0:
+      _shard_trial_batch(tb, mesh)
+    tr = time.monotonic()
+    with timing_lock:
       batches.append(tb)
-      timing["setup_s"] += time.monotonic() - ts
-
-      def on_record(rec: Mapping[str, Any]) -> None:
-        if rec.get("ended_by") == "error":
-          # The trial runner itself failed (not the method, not the physics): not a result. It
-          # is left out of trials.jsonl, so the run stays incomplete and a rerun retries it.
-          runner_errors.append(f"{rec.get('task')}#{rec.get('trial')}: {rec.get('failure_reason')}")
-          if not quiet:
-            print(f"aquacap eval: {runner_errors[-1]}", file=sys.stderr, flush=True)
-          return
-        r = finish_record(rec, opts, uses_llm)
-        if st.append(r):
-          prog.trial(r)
-
-      tr = time.monotonic()
+      timing["setup_s"] += tr - ts
+    try:
       tb.run(method, method_name=opts.method, on_record=on_record)
+    finally:
+      prog.family_done(family)
+    with timing_lock:
       timing["run_s"] += time.monotonic() - tr
       ran += len(items)
+
+  try:
+    run_families(schedule(pending), run_family, jobs=opts.jobs, stopping=stopping)
   finally:
+    stopping.set()
     prog.close()
     wall = time.monotonic() - t0
     complete = st.finalize(order)
@@ -653,6 +751,12 @@ def register(sub) -> None:
     "--part", type=_part, help="I/N: run every N-th trial from the I-th (one part per host)"
   )
   p.add_argument("--batch", type=int, default=16, help="envs per scene family (not config)")
+  p.add_argument(
+    "--jobs",
+    type=int,
+    default=0,
+    help="scene families run at once in this process (0: all; not config)",
+  )
   p.add_argument("--shard", action="store_true", help="split the envs over all local devices")
   p.add_argument("--out", type=Path, required=True)
   p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -681,6 +785,7 @@ def run(args) -> int:
     estimates=args.estimates,
     batch=args.batch,
     part=args.part,
+    jobs=args.jobs,
   )
   try:
     res = run_eval(opts, args.out, quiet=args.quiet, shard=args.shard)

@@ -1,0 +1,124 @@
+"""The runner's scheduling without physics: the smoke suite's own time limits against the values
+written in models/tasks/paper.toml's comment and the seed's Table I (paper suite untouched), family
+order, and run_families (how many families at once, a failing family does not stop the others)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from aquacap_mjx.eval import runner
+from aquacap_mjx.tasks import suite
+
+# The seed's Table I time limits (AquaCap IV-A), by task id prefix.
+SEED_LIMITS = {
+  "goto_": 180.0,
+  "inspect_pipe_pool": 450.0,
+  "inspect_pipe_sea": 360.0,
+  "scan_ship_": 270.0,
+  "pick_": 600.0,
+  "transfer_red_shallow": 900.0,
+  "follow_boat": 270.0,
+}
+# The smoke suite's own limits (its documented choice, [suites.smoke.time_limit_s]).
+SMOKE_LIMITS = {
+  "goto_charge_station": 120.0,
+  "inspect_pipe_sea": 120.0,
+  "scan_ship_ancient": 120.0,
+  "scan_ship_modern": 120.0,
+  "pick_red_shallow": 180.0,
+  "pick_pipe1_factory": 180.0,
+  "pick_bluex_factory": 180.0,
+  "transfer_red_shallow": 240.0,
+  "follow_boat": 120.0,
+}
+
+
+def _seed_limit(task_id: str) -> float:
+  (v,) = [v for k, v in SEED_LIMITS.items() if task_id.startswith(k)]
+  return v
+
+
+def test_paper_suite_keeps_the_seed_limits():
+  tasks = suite.suite("paper")
+  assert len(tasks) == 20 and sum(t.trials for t in tasks) == 700
+  for t in tasks:
+    assert t.time_limit_s == _seed_limit(t.id), t.id
+
+
+def test_smoke_suite_has_its_own_shorter_limits_and_same_trials():
+  tasks = suite.suite("smoke")
+  assert {t.id: t.time_limit_s for t in tasks} == SMOKE_LIMITS
+  for t in tasks:
+    assert t.trials == 1 and t.time_limit_s < _seed_limit(t.id)
+    paper = suite.get_task(t.id)
+    assert paper.time_limit_s == _seed_limit(t.id)  # the registry is the paper's
+    assert suite.trial_seed(t, 0) == suite.trial_seed(paper, 0)  # same trial 0
+    assert suite.grading_config(t).time_limit_s == t.time_limit_s  # the grader takes the limit
+  # every task family and every scene family
+  assert {t.family for t in tasks} == {t.family for t in suite.suite("paper")}
+  assert {t.scene for t in tasks} == {t.scene for t in suite.suite("paper")}
+
+
+def test_families_with_most_sim_time_first():
+  fams = runner.schedule(runner.plan_trials(runner.EvalOptions(suite="smoke")))
+  # shallow 180 + 240 s, factory 2 x 180 s, sea 2 x 120 s, then the single 120 s trials in suite
+  # order (pool, ancient_wreck, modern_wreck)
+  assert [f for f, _ in fams] == [
+    "shallow",
+    "factory",
+    "sea",
+    "pool",
+    "ancient_wreck",
+    "modern_wreck",
+  ]
+  shallow = dict(fams)["shallow"]
+  assert [t.id for t, _ in shallow] == ["transfer_red_shallow", "pick_red_shallow"]
+
+
+def _families(n: int) -> list[tuple[str, list[int]]]:
+  return [(f"f{i}", [i]) for i in range(n)]
+
+
+@pytest.mark.parametrize(("jobs", "expect"), [(1, 1), (2, 2), (0, 5), (9, 5)])
+def test_run_families_runs_every_family_at_most_jobs_at_once(jobs, expect):
+  lock = threading.Lock()
+  now = peak = 0
+  ran = []
+
+  def run_family(name, items):
+    nonlocal now, peak
+    with lock:
+      now += 1
+      peak = max(peak, now)
+    time.sleep(0.05)
+    with lock:
+      now -= 1
+      ran.append(name)
+
+  runner.run_families(_families(5), run_family, jobs=jobs)
+  assert sorted(ran) == [f"f{i}" for i in range(5)]
+  assert peak == expect
+  if jobs == 1:
+    assert ran == [f"f{i}" for i in range(5)]  # one after another, in the order given
+
+
+def test_a_failing_family_does_not_stop_the_others():
+  ran = []
+
+  def run_family(name, items):
+    if name == "f1":
+      raise RuntimeError("family f1 broke")
+    time.sleep(0.02)
+    ran.append(name)
+
+  with pytest.raises(RuntimeError, match="f1 broke"):
+    runner.run_families(_families(4), run_family, jobs=0)
+  assert sorted(ran) == ["f0", "f2", "f3"]
+
+
+def test_negative_jobs_is_refused():
+  with pytest.raises(runner.EvalError, match="--jobs"):
+    runner.family_jobs(-1, 3)
