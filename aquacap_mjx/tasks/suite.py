@@ -457,6 +457,9 @@ def load(path: Path | str = PAPER_TOML) -> tuple[dict[str, TaskSpec], dict[str, 
     for tid in s.get("tasks", []):
       if tid not in tasks:
         raise _err(path, f"[suites.{sname}]", f"unknown task {tid!r}")
+    for tid, lim in s.get("time_limit_s", {}).items():  # the suite's own limits (smoke)
+      if tid not in s.get("tasks", []) or not isinstance(lim, int | float) or not lim > 0:
+        raise _err(path, f"[suites.{sname}.time_limit_s]", f"{tid}: need a suite task, > 0 s")
   return tasks, doc
 
 
@@ -473,7 +476,8 @@ def get_task(task_id: str) -> TaskSpec:
 def suite(name: str = "paper") -> tuple[TaskSpec, ...]:
   """The tasks of a suite. "paper": the 20 tasks with the seed's trials (700). "smoke": the tasks
   of [suites.smoke] (every family and scene family) with its trial count (trials 0.. of the paper
-  suite, so a smoke trial equals the paper trial of the same index); time limits unchanged."""
+  suite: same seed, same start as the paper trial of the same index) and the time limits of its
+  `time_limit_s` table where it has one (else the paper's)."""
   if name == "paper":
     return tuple(TASKS.values())
   suites = _DOC.get("suites", {})
@@ -481,7 +485,15 @@ def suite(name: str = "paper") -> tuple[TaskSpec, ...]:
     raise KeyError(f"unknown suite {name!r}; known: {list(SUITES)}")
   s = suites[name]
   n = int(s.get("trials", 1))
-  return tuple(dataclasses.replace(TASKS[t], trials=min(n, TASKS[t].trials)) for t in s["tasks"])
+  lim = s.get("time_limit_s", {})
+  return tuple(
+    dataclasses.replace(
+      TASKS[t],
+      trials=min(n, TASKS[t].trials),
+      time_limit_s=float(lim.get(t, TASKS[t].time_limit_s)),
+    )
+    for t in s["tasks"]
+  )
 
 
 def task_json(name: str = "paper") -> list[dict[str, Any]]:
