@@ -313,7 +313,9 @@ class LandmarkFilter:
       joined = None
       if det is not None:
         s = sigma(range_m or 0.0)
-        w = 1.0 / (s * s)
+        # An extended structure's sightings are of different parts, not noisy views of one point:
+        # equal weights, so their mean is the middle of what was seen, not the latest near part.
+        w = 1.0 if gate_min >= EXTENDED_GATE_M else 1.0 / (s * s)
         best, best_d = None, math.inf
         for h in hs:
           d = float(np.linalg.norm(det - h.p))

@@ -270,3 +270,13 @@ def test_a_grey_landmark_is_a_surface_beyond_the_arm_not_the_open_water():
 def test_a_hull_is_looked_for_in_its_extra_colours():
   assert landmarks.landmark_colours("ship", "orange") == ("orange", "red")
   assert landmarks.landmark_colours("charge_station", "yellow") == ("yellow",)
+
+
+def test_an_extended_structure_fuses_to_the_middle_of_what_was_seen():
+  # Two sightings of a hull's two ends, one from 2 m and one from 10 m: the middle, not the
+  # nearer end (they are different parts, not noisy views of one point).
+  filt = landmarks.LandmarkFilter()
+  a, b = np.array([-5.0, -3.0, 11.0]), np.array([5.0, 3.0, 11.0])
+  filt.update(0, "wreck", a, 2.0, 0.0, gate_min=landmarks.EXTENDED_GATE_M)
+  p, vis, _ = filt.update(0, "wreck", b, 10.0, 1.0, gate_min=landmarks.EXTENDED_GATE_M)
+  assert vis and p == pytest.approx((a + b) / 2)
