@@ -15,7 +15,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from aquacap_mjx.render import CameraSpec, Renderer
-from aquacap_mjx.render.cli import pregrasp_vehicle_pos
+from aquacap_mjx.render.cli import pregrasp_vehicle_pos, with_arm_home
 from aquacap_mjx.sim import scene
 from aquacap_mjx.sim.world import World
 from aquacap_mjx.tasks import suite
@@ -128,6 +128,7 @@ def test_target_in_view_at_start_and_in_the_wrist_at_pregrasp(setup):
     q = scene.initial_qpos(
       w.scene, init.objects, pregrasp_vehicle_pos(init, standoff), init.vehicle_yaw_deg
     )
+    q = with_arm_home(w.mj_model, q)  # the task scenes start stowed; the grasp pose is ARM_HOME
     f = jax.device_get(r.render(_state(w, init, q).data, jax.random.PRNGKey(0), model))
     wm = np.asarray(f.wrist_seg) == tg
     assert wm.sum() > 20  # 64 x 48 pixels
