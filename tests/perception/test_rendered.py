@@ -215,3 +215,27 @@ def test_observe_batch_matches_the_per_env_path():
   for t in out:
     assert t["quality"]["accepted"], t["quality"]
     assert np.linalg.norm(np.asarray(t["position"]) - p) < 0.02
+
+
+@pytest.mark.parametrize("standoff", [0.3, 0.5])
+def test_red_in_coastal_water_is_found_to_about_1m(perceptions, standoff):
+  # Jerlov 3C (the shallow scene's own water): red fades first. 0.3 / 0.5 m standoffs put the
+  # target 0.71 / 0.91 m from the front camera (balanced median S 93 / 77 >= sat_min 65).
+  f, w, task, p, a = rendered.frames(
+    "pick_redx_shallow", standoff=standoff, optics="coastal", wrist=WRIST
+  )
+  obs, _ = perceptions(task).target(f, key=("coastal", standoff))
+  assert obs["visible"] and obs["quality"]["accepted"], obs["quality"]
+  pos, ax = _errors(obs, p, a)
+  assert pos < 0.02 and ax < 5.0, (pos, ax)
+
+
+def test_red_in_coastal_water_beyond_its_colour_range_gives_no_estimate(perceptions):
+  # The measured limit: 1.0 m standoff, 1.4 m from the front camera, median S 45 after white
+  # balance (hue 162): the colour test no longer finds it, and nothing wrong is reported.
+  f, w, task, p, a = rendered.frames(
+    "pick_redx_shallow", standoff=1.0, optics="coastal", wrist=WRIST
+  )
+  obs, _ = perceptions(task).target(f, key=("coastal", 1.0))
+  assert not obs["quality"]["accepted"] and obs["axis"] is None
+  assert obs["position"] is None or np.linalg.norm(np.asarray(obs["position"]) - p) < 0.05
