@@ -99,6 +99,19 @@ PAD_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
 # mu N L / 4 = 0.8 x 0.021 / 4 = 0.0042 m x N (Coulomb friction over the line, own computation).
 PAD_CONDIM = 4
 PAD_FRICTION = (0.8, 0.8, 0.0042, 0.0001, 0.0001)
+# Objects on the floor: condim 6 adds rolling friction. Without it a lying pipe rolls under any
+# side force (MuJoCo's contact resists sliding only): pipe0 rolled 26-28 cm away from the top grasp
+# under the current and the vehicle's wash (measured). A cylinder resting on sand or concrete
+# touches over a patch, and the normal force's offset across it resists rolling: torque = N x b
+# with b the patch's half-width, sqrt(2 r delta) = 6 mm for r = 20 mm sunk delta = 1 mm into sand
+# (Hertz-type contact width, own estimate); 5 mm. Under a pyramidal cone a rolling coefficient
+# this small is soft (the creep goes with torque / coefficient^2), so it slows rolling rather than
+# stopping it: a lying pipe under 0.1-0.55 N sideways crept 3-27 mm in 2 s, against 0.2-1.2 m
+# rolled freely with condim 3 (MuJoCo C, tests/sim/test_floor_contact.py). With it pipe0's top
+# grasp through the primitives lifted and held (was 261 mm off and closed on nothing). It also
+# adds up to 0.005 W to a standing target's W d/2 against tipping.
+FLOOR_OBJECT_CONDIM = 6
+FLOOR_OBJECT_FRICTION = (0.8, 0.8, 0.005, 0.005, 0.005)
 
 COLORS = {
   "red": (0.85, 0.1, 0.1, 1.0),
@@ -1411,11 +1424,14 @@ def _build(config: SceneConfig) -> CompiledScene:
   for g1, g2 in pairs:
     _check_pair(types, g1, g2)
     pad = g1 in FINGER_PADS
+    on_floor = g1 == "floor" and g2 in obj_geoms
     spec.add_pair(
       geomname1=g1,
       geomname2=g2,
-      condim=PAD_CONDIM if pad else 3,
-      friction=list(PAD_FRICTION) if pad else [0.8, 0.8, 0.005, 0.0001, 0.0001],
+      condim=PAD_CONDIM if pad else (FLOOR_OBJECT_CONDIM if on_floor else 3),
+      friction=list(PAD_FRICTION)
+      if pad
+      else (list(FLOOR_OBJECT_FRICTION) if on_floor else [0.8, 0.8, 0.005, 0.0001, 0.0001]),
       solref=PAD_SOLREF if pad else [0.02, 1.0],
       solimp=PAD_SOLIMP if pad else [0.9, 0.95, 0.001, 0.5, 2.0],
     )
