@@ -14,7 +14,8 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 # The main job on the embedded default: the smoke suite (every task family and scene family, one
-# trial each) with the full agent on the offline heuristic backend; results in runs/smoke
+# trial each, the smoke suite's own shorter time limits) with the full agent on the offline heuristic
+# backend; scene families run concurrently (--jobs: CPU count + 1); results in runs/smoke
 # (trials.jsonl, summary.md/json, sr_per_task.png). Rerunning resumes; a finished run is kept.
 run: $(STAMP)
 	$(VENV)/bin/aquacap eval --suite smoke --method full --backend heuristic --out runs/smoke
