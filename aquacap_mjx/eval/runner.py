@@ -6,7 +6,7 @@ scheduling (per scene family one eval/trial.py TrialBatch of B envs whose worker
 from the family's queue as soon as a trial ends, longest time limits first), the per-trial record
 that goes to trials.jsonl (TrialBatch's record plus the agent's costs), progress display, and the
 summary, plot and canonical trials.jsonl at the end. Scene families run concurrently in one process
-(--jobs, default all): each family's TrialBatch has its own stepper thread and compiled programs,
+(--jobs, default CPU count + 1): each family's TrialBatch has its own stepper thread and compiled programs,
 so one family's compile overlaps another's simulation and both cores stay busy; a trial depends on
 its own env's commands only, so this changes no record. Does not own a trial's lifecycle or grading
 (trial.py), the methods (METHODS registry), the metrics (tasks/metrics.py) or the file formats
@@ -73,9 +73,9 @@ class EvalOptions:
   else privileged) | "privileged". batch: envs per scene family. tick_s, settle_s, after_s:
   TrialBatch's clock (config: they change outcomes). part: (I, N), this process runs trials
   k = I, I + N, ... of the suite order (several hosts: `aquacap compare --merge` joins the parts).
-  jobs: scene families run at once, each its own TrialBatch on its own threads (0: all; not
-  config: a trial depends on its own env's commands only). The CLI's default is 0; the library's
-  is 1 (scripts/bench_eval.py reads the stepper as one thread).
+  jobs: scene families run at once, each its own TrialBatch on its own threads (0: automatic, see
+  family_jobs; not config: a trial depends on its own env's commands only). The CLI's default is
+  0; the library's is 1 (scripts/bench_eval.py reads the stepper as one thread).
   """
 
   suite: str = "smoke"
@@ -507,10 +507,15 @@ def schedule(
 
 
 def family_jobs(jobs: int, n_families: int) -> int:
-  """How many scene families run at once: `jobs` (0: all of them), at most one per family."""
+  """How many scene families run at once: `jobs`, at most one per family; 0 is automatic: one more
+  than the CPU count (a family's compile and its stepper are one thread each, so CPU count + 1
+  keeps every core busy; each running family holds its compiled programs and state, about
+  1.5 GB on CPU, so no more than that)."""
   if jobs < 0:
-    raise EvalError("--jobs must be >= 0 (0: every scene family at once)")
-  return max(1, min(jobs or n_families, n_families))
+    raise EvalError("--jobs must be >= 0 (0: automatic)")
+  if jobs == 0:
+    jobs = (os.cpu_count() or 1) + 1
+  return max(1, min(jobs, n_families))
 
 
 def run_families(
@@ -520,7 +525,7 @@ def run_families(
   jobs: int,
   stopping: threading.Event | None = None,
 ) -> None:
-  """Runs run_family(name, items) for every family, `jobs` of them at once (0: all) on daemon
+  """Runs run_family(name, items) for every family, `jobs` of them at once (family_jobs) on daemon
   threads, families started in the order given. A family that raises does not stop the others;
   after all have ended the first error is raised again. An interrupt of the calling thread
   (KeyboardInterrupt) propagates at once; the family threads are daemons and die with the
@@ -583,7 +588,7 @@ def run_eval(
   if opts.batch < 1:
     raise EvalError("--batch must be at least 1")
   if opts.jobs < 0:
-    raise EvalError("--jobs must be >= 0 (0: every scene family at once)")
+    raise EvalError("--jobs must be >= 0 (0: automatic)")
   if opts.estimates not in ("auto", "privileged"):
     raise EvalError("--estimates must be auto or privileged")
   out_dir = Path(out_dir)
@@ -755,7 +760,7 @@ def register(sub) -> None:
     "--jobs",
     type=int,
     default=0,
-    help="scene families run at once in this process (0: all; not config)",
+    help="scene families run at once in this process (0: CPU count + 1; not config)",
   )
   p.add_argument("--shard", action="store_true", help="split the envs over all local devices")
   p.add_argument("--out", type=Path, required=True)

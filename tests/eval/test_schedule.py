@@ -82,7 +82,7 @@ def _families(n: int) -> list[tuple[str, list[int]]]:
   return [(f"f{i}", [i]) for i in range(n)]
 
 
-@pytest.mark.parametrize(("jobs", "expect"), [(1, 1), (2, 2), (0, 5), (9, 5)])
+@pytest.mark.parametrize(("jobs", "expect"), [(1, 1), (2, 2), (4, 4), (9, 5)])
 def test_run_families_runs_every_family_at_most_jobs_at_once(jobs, expect):
   lock = threading.Lock()
   now = peak = 0
@@ -117,6 +117,14 @@ def test_a_failing_family_does_not_stop_the_others():
   with pytest.raises(RuntimeError, match="f1 broke"):
     runner.run_families(_families(4), run_family, jobs=0)
   assert sorted(ran) == ["f0", "f2", "f3"]
+
+
+def test_automatic_jobs_is_cpu_count_plus_one_at_most_the_families(monkeypatch):
+  monkeypatch.setattr(runner.os, "cpu_count", lambda: 2)
+  assert runner.family_jobs(0, 6) == 3
+  assert runner.family_jobs(0, 2) == 2
+  monkeypatch.setattr(runner.os, "cpu_count", lambda: 16)
+  assert runner.family_jobs(0, 6) == 6
 
 
 def test_negative_jobs_is_refused():
