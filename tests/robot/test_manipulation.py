@@ -221,20 +221,8 @@ def grasps(backend):
   return out
 
 
-_PIPE0_XFAIL = pytest.mark.xfail(
-  reason="known failure (measured, also with the exact pad contact of sim/collide.py): the top "
-  "grasp of the lying pipe ends 256-261 mm from its goal and closes on nothing; cause not "
-  "established (suspected: the pipe rolls under the vehicle's wash)",
-  strict=False,
-)
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize(
-  "env",
-  [pytest.param(i, marks=_PIPE0_XFAIL) if "pipe0" in c else i for i, c in enumerate(CLASSES)],
-  ids=CLASSES,
-)
+@pytest.mark.parametrize("env", range(len(OBJECTS)), ids=CLASSES)
 def test_grasp_lift_and_hold_through_the_primitives(grasps, env):
   """approach -> align -> close -> lift 10 cm -> still held 5 s later, lifted >= 5 cm, and the task
   grader (lifted >= 5 cm and held 5 s) reports success after the lift began."""
@@ -254,15 +242,12 @@ def test_grasp_lift_and_hold_through_the_primitives(grasps, env):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-  "env",
-  [pytest.param(i, marks=_PIPE0_XFAIL) if "pipe0" in c else i for i, c in enumerate(CLASSES)],
-  ids=CLASSES,
-)
+@pytest.mark.parametrize("env", range(len(OBJECTS)), ids=CLASSES)
 def test_held_for_20_s_of_lifted_station_keeping(grasps, env):
   """20 s of lifted station keeping: held all along and the object moves < 5 mm in the gripper.
-  (Measured 2026-12-14: red target 3.7 mm, pipe1 2.2 mm after 20 s, mostly down along the pads
-  under the weight; before sim/collide.py the objects crept out at ~1 mm/s and were lost.)"""
+  (Measured 2026-12-14: red target 3.7 mm, pipe0 1.6 mm, pipe1 2.2 mm after 20 s, mostly down
+  along the pads under the weight; before sim/collide.py the objects crept out at ~1 mm/s and were
+  lost, and before the floor's rolling friction pipe0 rolled away from the top grasp.)"""
   r = grasps[env]
   assert "error" not in r and len(r.get("holds", [])) == int(HOLD_S / 5.0)
   for holding, slip, lift in r["holds"]:
