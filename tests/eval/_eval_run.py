@@ -26,8 +26,26 @@ def test_step(api, ctx):
   return {"moved": r.ok}
 
 
+def test_look(api, ctx):
+  """Looks through AquaCap-Perception (rendered, noisy images), moves, looks again; returns what it
+  saw, so the record carries values drawn from the trial's sensor-noise stream."""
+  ctx.estimates.use_task(ctx.task, ctx.trial_seed)  # what the agent methods do at a trial's start
+  seen = [ctx.observe()]
+  api.move_relative(forward=0.3, timeout=3.0)
+  seen.append(ctx.observe())
+  return {"seen": seen}
+
+
+def _test_look_factory():
+  from aquacap_mjx.agent.method import perception_factory
+
+  test_look.estimates = perception_factory("geometric")
+  return test_look
+
+
 def register() -> None:
   trial.register_method("test-step", lambda: test_step)
+  trial.register_method("test-look", _test_look_factory)
 
 
 # Short trial clock: the tests check bookkeeping, not the tasks' outcomes.
@@ -52,6 +70,8 @@ def main() -> int:
   out, over = Path(sys.argv[1]), json.loads(sys.argv[2])
   shard = bool(over.pop("shard", False))
   res = runner.run_eval(options(over), out, quiet=True, shard=shard)
+  if res.runner_errors:
+    print(json.dumps({"runner_errors": res.runner_errors}), file=sys.stderr)
   print(json.dumps({"ran": res.ran, "complete": res.complete, "total": res.total}))
   return 0
 
