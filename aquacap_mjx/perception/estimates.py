@@ -397,10 +397,13 @@ class PerceptionEstimates:
     self._batch_fn = None
 
   def reset_noise(self, seed: int) -> None:
-    """Restarts the sensor-noise key stream at `seed` (a new trial)."""
+    """Restarts the sensor-noise key stream at `seed` (a new trial). Also forgets the cached
+    observations: they are keyed by sim time, which restarts with each trial, so a new trial's
+    first observation could otherwise be the last trial's at the same time."""
     with self._lock:
       self._key = jax.random.PRNGKey(seed)
       self._count = 0
+      self._last.clear()
 
   def _data(self, env: int):
     b = self.backend
