@@ -279,6 +279,8 @@ def build_method(opts: EvalOptions, factory: Callable[..., Any], takes: set[str]
     return factory(**kw)
   except TypeError as e:
     raise EvalError(f"method {opts.method!r} does not take this config {kw!r}: {e}") from None
+  except ValueError as e:  # the method refused its config (e.g. ppo without a run directory)
+    raise EvalError(f"method {opts.method!r}: {e}") from None
 
 
 # -- records ---------------------------------------------------------------------------------------
@@ -601,17 +603,14 @@ def run_eval(
   config_opts = opts if uses_llm else dataclasses.replace(opts, backend="none")
   config = run_config(config_opts, planned, models)
   mesh = sharding.env_mesh() if shard else None
-  st = store_lib.RunStore(out_dir).open(config, session_metadata(opts, _device_info(mesh)))
   if inner is not None and opts.backend == "openai":
     from aquacap_mjx.llm import cache
 
     inner = cache.RecordingClient(inner, out_dir / LLM_CACHE)  # so the run can be replayed
   client = CountingClient(inner) if inner is not None else None
-  try:
-    method = build_method(opts, factory, takes, client)
-  except EvalError:
-    st.close()
-    raise
+  # The method first: a config it refuses leaves DIR as it was (no run.json to block a fixed rerun).
+  method = build_method(opts, factory, takes, client)
+  st = store_lib.RunStore(out_dir).open(config, session_metadata(opts, _device_info(mesh)))
   rep = st.load_report
   if rep.torn_bytes and not quiet:
     print(
@@ -743,6 +742,11 @@ def register(sub) -> None:
   p.add_argument(
     "--method-config", default="{}", help="JSON object of keyword arguments for the method"
   )
+  p.add_argument(
+    "--checkpoint",
+    type=Path,
+    help="a trained policy's run directory (method ppo; scripts/train_ppo.py --out)",
+  )
   p.add_argument("--backend", default="heuristic", choices=BACKENDS)
   p.add_argument("--replay-from", help="LLM recording for --backend replay")
   p.add_argument("--estimates", default="auto", choices=("auto", "privileged"))
@@ -777,6 +781,8 @@ def run(args) -> int:
     return 2
   if args.observation is not None:
     mc.setdefault("observation", args.observation)
+  if args.checkpoint is not None:
+    mc.setdefault("checkpoint", str(args.checkpoint.resolve()))
   if args.base_url:
     os.environ["AQUACAP_LLM_BASE_URL"] = args.base_url  # read by openai_client.default_config
   opts = EvalOptions(

@@ -213,4 +213,9 @@ def test_cli_refuses_bad_options(tmp_path, capsys):
   assert cli.main(["eval", "--trials", "99", "--suite", "paper", "--out", str(tmp_path)]) == 2
   assert "defines only" in capsys.readouterr().err
   assert cli.main(["compare", str(tmp_path)]) == 2
+  assert cli.main(["eval", "--method", "ppo", "--out", str(tmp_path)]) == 2
+  assert "needs a checkpoint directory" in capsys.readouterr().err
+  args = ["eval", "--method", "ppo", "--checkpoint", str(tmp_path / "none"), "--out", str(tmp_path)]
+  assert cli.main(args) == 2
+  assert "is not a PPO run directory" in capsys.readouterr().err
   assert not (tmp_path / "run.json").exists()
