@@ -181,7 +181,9 @@ def test_smoke_suite_covers_every_family_and_scene():
   assert {t.scene for t in smoke} == set(scene.FAMILIES)
   assert all(t.trials == 1 for t in smoke)
   for t in smoke:
-    assert t.time_limit_s == suite.get_task(t.id).time_limit_s
+    # The smoke suite's own shorter limits (paper.toml [suites.smoke.time_limit_s]; their values
+    # are pinned in tests/eval/test_schedule.py); never longer than the seed's.
+    assert 0 < t.time_limit_s <= suite.get_task(t.id).time_limit_s
     assert suite.trial_init(t, 0) == suite.trial_init(t.id, 0)
   with pytest.raises(KeyError, match="unknown suite"):
     suite.suite("nope")
