@@ -465,7 +465,6 @@ class TrialBatch:
       env_task=env_task,
       monitor=st.Monitor(self.monitor.update, self.monitor.done, ms0),
     )
-    _commit_state(self.backend)
     for e in range(self.num_envs):
       self.backend.close(e, "not started")
     self._estimates_arg = estimates
@@ -783,20 +782,6 @@ class TrialBatch:
 
 def _row(batched, env: int):
   return jax.tree_util.tree_map(lambda a: a[env], batched)
-
-
-def _commit_state(b: st.MjxBatchBackend) -> None:
-  """Commits the state the tick carries (world, controller, monitor) to the device of the world
-  state. jit keys its compiled program on whether each argument is committed to a device, and a
-  tick's outputs are committed: a state leaf that starts uncommitted (the controller's integrals
-  are constants, which jit returns uncommitted) makes the second tick trace, lower and compile the
-  whole tick again (measured: two ~90 s compiles of the same tick per family on a cold cache, two
-  cache loads on a warm one)."""
-  dev = next(iter(jax.tree_util.tree_leaves(b.wstate)[0].devices()))
-  for name in ("wstate", "cstate", "mstate"):
-    value = getattr(b, name)
-    if value is not None:
-      setattr(b, name, jax.device_put(value, dev))
 
 
 def _jsonable(x: Any) -> Any:

@@ -282,6 +282,16 @@ class MjxBatchBackend:
     self.env_task = env_task
     self._monitor = monitor
     self.mstate = monitor.state if monitor is not None else None
+    # The state the tick carries, committed to one device (the world state's). jit keys its
+    # compiled program on whether each argument is committed, and the tick's outputs are: a
+    # committed initial_state (tasks.suite commits trial states) beside the uncommitted controller
+    # state jit returns above made the second tick trace, lower and compile the whole tick again
+    # (measured: two ~90 s compiles of the same tick per scene family on a cold cache).
+    leaf = jax.tree_util.tree_leaves(self.wstate)[0]
+    dev = next(iter(leaf.devices())) if isinstance(leaf, jax.Array) else jax.devices()[0]
+    self.wstate, self.cstate, self.mstate = jax.device_put(
+      (self.wstate, self.cstate, self.mstate), dev
+    )
     self._boat = world.scene.boat_mocap
     self._tick = jax.jit(jax.vmap(self._env_tick))
     self.object_names = tuple(o.name for o in world.scene.config.objects)

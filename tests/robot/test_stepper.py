@@ -59,6 +59,18 @@ def backend(open_water_world):
   return _make(open_water_world)
 
 
+def test_a_committed_initial_state_compiles_the_tick_once(open_water_world):
+  """Trial states come committed to a device (tasks.suite.commit); the controller state the
+  stepper makes does not: mixed, the second tick compiled the whole tick again."""
+  w = open_water_world
+  keys = jax.random.split(jax.random.PRNGKey(0), B)
+  init = jax.device_put(jax.jit(jax.vmap(w.reset))(keys), jax.devices()[0])
+  b = _make(w, initial_state=init)
+  for _ in range(3):
+    b.tick()
+  assert b._tick._cache_size() == 1
+
+
 def test_vehicle_command_resolves_done_and_wait_times_out(backend):
   fut = backend.post(
     0, {"vehicle_pos": [0.5, 0.0, 0.0]}, st.VEHICLE, timeout_s=30.0, pos_tol=0.05, speed_tol=0.05
