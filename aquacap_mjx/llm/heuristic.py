@@ -60,11 +60,11 @@ SCAN_CLEARANCE_M = 2.5  # distance kept from a hull while circling it (waypoint 
 # Hull-following scan: a camera ~2 m from the surface and ~1 m above the top sees the sides and the
 # deck inside a 30-degree cone at a few metres' range.
 SCAN_STANDOFF_M = 2.0
+SCAN_HEIGHT_M = 1.0
 # Following: horizontal distance kept behind the target; under a surface target, this depth (the
 # camera's 32-degree upper half-angle then sees it from atan(1/3) = 18 deg below).
 FOLLOW_DISTANCE_M = 3.0
 FOLLOW_SURFACE_DEPTH_M = 1.0
-SCAN_HEIGHT_M = 1.0
 LIFT_M = 0.3
 HOLD_AFTER_LIFT_S = 7.0  # the grasp criterion holds 5 s; a margin on top
 PLACE_HOLD_S = 7.0

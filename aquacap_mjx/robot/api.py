@@ -103,7 +103,7 @@ def _bearing_range(vehicle: np.ndarray, point: np.ndarray) -> tuple[float, float
   yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
   d = np.asarray(point, dtype=np.float64) - vehicle[:3]
   b = math.degrees(math.atan2(d[1], d[0]) - yaw)
-  return (b + 180.0) % 360.0 - 180.0, float(np.linalg.norm(d))
+  return _wrap180(b), float(np.linalg.norm(d))
 
 
 def robot_observation(backend: Any, env: int) -> dict[str, Any]:
@@ -120,13 +120,13 @@ def robot_observation(backend: Any, env: int) -> dict[str, Any]:
   return {
     "time_s": round(float(s["time"]), 3),
     "vehicle": {
-      "position": [round(float(a), 3) for a in v[:3]],
+      "position": _r3(v[:3]),
       "yaw_deg": round(yaw, 2),
       "depth_m": round(float(v[2]), 3),
-      "velocity": [round(float(a), 3) for a in v[7:10]],
+      "velocity": _r3(v[7:10]),
     },
     "gripper": {"opening_m": round(opening, 4), "holding": bool(holding)},
-    "arm_q": [round(float(a), 3) for a in np.asarray(s.get("arm_q", []))],
+    "arm_q": _r3(np.asarray(s.get("arm_q", []))),
   }
 
 
@@ -210,7 +210,7 @@ class PrivilegedEstimates:
       tgt.update(
         range_m=round(r, 3),
         bearing_deg=round(b, 2),
-        position=[round(float(a), 3) for a in e.position],
+        position=_r3(e.position),
         axis=None if e.axis is None else [round(float(a), 4) for a in e.axis],
       )
     obs["target"] = tgt
@@ -221,7 +221,7 @@ class PrivilegedEstimates:
         "visible": True,
         "range_m": round(r, 3),
         "bearing_deg": round(b, 2),
-        "position": [round(float(a), 3) for a in p],
+        "position": _r3(p),
       }
     obs["landmarks"] = lms
     return obs
@@ -412,8 +412,8 @@ class RobotAPI(ManipulationAPI):
     e = self._est.estimate(self._env, name)
     out = {
       "visible": bool(e.visible),
-      "position": None if e.position is None else [round(float(a), 3) for a in e.position],
-      "axis": None if e.axis is None else [round(float(a), 3) for a in e.axis],
+      "position": None if e.position is None else _r3(e.position),
+      "axis": None if e.axis is None else _r3(e.axis),
       "confidence": float(e.confidence),
       "range_m": None,
       "bearing_deg": None,
@@ -483,7 +483,7 @@ class RobotAPI(ManipulationAPI):
       e = self._est.estimate(self._env, name)
       if not e.visible:
         return None
-      pos = None if e.position is None else [round(float(a), 3) for a in e.position]
+      pos = None if e.position is None else _r3(e.position)
       return self._summary("search_for_target", args, True, "found", t0, {"position": pos})
 
     def left() -> float:
@@ -636,7 +636,7 @@ class RobotAPI(ManipulationAPI):
       gz = float(depth) if depth is not None else float(p[2]) - height
       gz = min(max(gz, lim.min_depth + 0.05), lim.max_depth - 0.05)
       goal = np.array([*(p[:2] - standoff * u), gz])
-      data = {"goal": [round(float(a), 3) for a in goal], "target_position": _r3(p)}
+      data = {"goal": _r3(goal), "target_position": _r3(p)}
       to_goal = goal - v[:3]
       dist = float(np.linalg.norm(to_goal))
       if dist <= tolerance:

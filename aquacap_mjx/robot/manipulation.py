@@ -231,11 +231,10 @@ class ManipulationAPI:
 
   def _ik_from(self, target_frd, q_ref, wrist_roll=None) -> arm_lib.IKSolution:
     """IK for target_frd on the elbow branch of joints q_ref: least joint motion from q_ref."""
-    k = self._mk()
     d = self._data()
-    adr = jax.numpy.asarray(k.arm.qpos_adr)
+    adr = jax.numpy.asarray(self._mk().arm.qpos_adr)
     ref = d.replace(qpos=d.qpos.at[adr].set(jax.numpy.asarray(q_ref, d.qpos.dtype)))
-    return arm_lib.solve_ik(k.mjx_model, k.arm, ref, target_frd, None, wrist_roll=wrist_roll)
+    return self._ik(target_frd, None, wrist_roll, ref)
 
   def _line(
     self,
