@@ -57,19 +57,6 @@ def _wrap_deg(a: float) -> float:
   return (a + 180.0) % 360.0 - 180.0
 
 
-def _backproject_pixels(depth, k, mask) -> np.ndarray:
-  """(N, 3) camera points of masked pixels with a return."""
-  v, u = np.nonzero(mask & (depth > 0) & np.isfinite(depth))
-  z = depth[v, u]
-  kinv = np.linalg.inv(k)
-  rays = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64) @ kinv.T
-  return rays * z[:, None]
-
-
-def _to_world(t, p):
-  return p @ t[:3, :3].T + t[:3, 3]
-
-
 class Perception:
   """Frames -> target and landmark observations for one task (no backend, no ground truth).
 
@@ -256,15 +243,15 @@ class Perception:
     or (no depth) along the centroid ray at the range the known size implies."""
     depth, k = np.asarray(f.front_depth), np.asarray(f.K_front, np.float64)
     t_wf = np.asarray(f.T_world_front, np.float64)
-    pts = _backproject_pixels(depth, k, det.mask)
+    pts = landmarks_lib.backproject(depth, k, det.mask)
     if len(pts) >= 5:
-      return _to_world(t_wf, np.median(pts, axis=0))
+      return landmarks_lib.to_world(t_wf, np.median(pts, axis=0))
     length, dia = self.spec.size
     x, y, w, h = det.blob.bbox
     z = k[0, 0] * math.hypot(length, dia) / max(math.hypot(w, h), 1.0)
     u, v = det.blob.centroid
     ray = np.linalg.inv(k) @ np.array([u, v, 1.0])
-    return _to_world(t_wf, ray * z)
+    return landmarks_lib.to_world(t_wf, ray * z)
 
   def _vlm_only_position(self, f, seed_px, seed_ok) -> np.ndarray | None:
     """The seed's ablation: the box centre's depth, back-projected (wrist when it sees it)."""
@@ -282,7 +269,7 @@ class Perception:
     z = float(np.median(win))
     k = np.asarray(f.K_wrist, np.float64)
     p = np.linalg.inv(k) @ np.array([u, v, 1.0]) * z
-    return _to_world(np.asarray(f.T_world_wrist, np.float64), p)
+    return landmarks_lib.to_world(np.asarray(f.T_world_wrist, np.float64), p)
 
   def _track(self, key, time_s) -> np.ndarray | None:
     with self._lock:

@@ -2,7 +2,8 @@
 
 Owns the "landmarks" field of the structured observation (CONTRACTS.md section 2) for one env:
 
-  detect      one frame: the landmark's colour mask standing out of the floor; each connected
+  detect_points
+              one frame: the landmark's colour mask standing out of the floor; each connected
               component, grown into the neighbouring saturated
               hues, is kept only when the grown
               blob's 3-D extent fits the landmark's known size (perception.toml `max_extent_m`), so
@@ -65,31 +66,30 @@ CLEAR_ROWS = (0.35, 0.55)
 OWN_BODY_M = 1.0
 
 
-def _backproject(depth: np.ndarray, k: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def backproject(depth: np.ndarray, k: np.ndarray, mask: np.ndarray) -> np.ndarray:
+  """(N, 3) camera points of the masked pixels with a depth return (host side)."""
   v, u = np.nonzero(mask & (depth > 0) & np.isfinite(depth))
   z = depth[v, u]
   rays = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64) @ np.linalg.inv(k).T
   return rays * z[:, None]
 
 
-def _to_world(t: np.ndarray, p: np.ndarray) -> np.ndarray:
+def to_world(t: np.ndarray, p: np.ndarray) -> np.ndarray:
+  """Points p (..., 3) through the (4, 4) transform t."""
   return p @ t[:3, :3].T + t[:3, 3]
 
 
-def above_floor(depth, k, t_wf, min_height: float = 0.05) -> np.ndarray | None:
+def above_floor(depth, k, t_wf, min_height: float = 0.05, zimg=None) -> np.ndarray | None:
   """(H, W) bool: front-depth pixels standing min_height above the floor, where the floor is the
   lowest robust horizontal layer of world points (the median depth of the deepest 20 %); None
-  without enough returns."""
-  depth = np.asarray(depth)
-  pts = _backproject(depth, k, np.ones(depth.shape, bool))
-  if len(pts) < 50:
+  without enough returns. zimg: world_depth of the frame (computed here when None)."""
+  z = world_depth(depth, k, t_wf) if zimg is None else zimg
+  ret = np.isfinite(z)
+  zs = z[ret]
+  if len(zs) < 50:
     return None
-  z = _to_world(t_wf, pts)[:, 2]
-  floor = float(np.median(np.sort(z)[-max(10, len(z) // 5) :]))
-  m = np.zeros(depth.shape, bool)
-  v, u = np.nonzero((depth > 0) & np.isfinite(depth))
-  m[v, u] = z < floor - min_height
-  return m
+  floor = float(np.median(np.sort(zs)[-max(10, len(zs) // 5) :]))
+  return ret & (z < floor - min_height)
 
 
 def clearance(depth, max_range: float = 30.0) -> float:
@@ -154,19 +154,13 @@ def landmark_min_depth(key: str) -> float | None:
   return None if d is None else float(d)
 
 
-def detect(bal, depth, k, t_wf, lm: vocab.LandmarkSpec, above) -> np.ndarray | None:
-  """World position (3,) NED of the landmark in one frame, or None (see the module doc)."""
-  hit = detect_points(bal, depth, k, t_wf, lm, above)
-  return None if hit is None else hit[0]
-
-
 def world_depth(depth, k, t_wf) -> np.ndarray:
   """(H, W) world NED z of each front-depth pixel (NaN without a return)."""
   depth = np.asarray(depth)
   z = np.full(depth.shape, np.nan)
-  v, u = np.nonzero((depth > 0) & np.isfinite(depth))
-  if len(v):
-    z[v, u] = _to_world(t_wf, _backproject(depth, k, (depth > 0) & np.isfinite(depth)))[:, 2]
+  ret = (depth > 0) & np.isfinite(depth)
+  if ret.any():
+    z[ret] = to_world(t_wf, backproject(depth, k, ret))[:, 2]
   return z
 
 
@@ -219,20 +213,20 @@ def detect_points(
     if stats[i, cv2.CC_STAT_AREA] < min_area:
       break
     blob = labels == i
-    pts = _backproject(depth, k, blob)
+    pts = backproject(depth, k, blob)
     if len(pts) < 5:  # beyond the depth's range: size ranging, no extent test possible
       if unsaturated or len(colours) > 1:
         continue
       w, h = stats[i, cv2.CC_STAT_WIDTH], stats[i, cv2.CC_STAT_HEIGHT]
       z = k[0, 0] * max(lm.width_m / max(w, 1), lm.height_m / max(h, 1))
       u, v = cents[i]
-      p = _to_world(t_wf, np.linalg.inv(k) @ np.array([u, v, 1.0]) * z)
+      p = to_world(t_wf, np.linalg.inv(k) @ np.array([u, v, 1.0]) * z)
       if (max_depth is not None and p[2] > max_depth) or (
         min_depth is not None and p[2] < min_depth
       ):
         continue
       return p, np.zeros((0, 3))
-    p = _to_world(t_wf, np.median(pts, axis=0))
+    p = to_world(t_wf, np.median(pts, axis=0))
     if max_depth is not None and p[2] > max_depth:  # a floating landmark is at the surface
       continue
     if min_depth is not None and p[2] < min_depth:  # a structure on the floor is not a boat
@@ -242,11 +236,11 @@ def detect_points(
       if grown_labels is not None:
         ids, counts = np.unique(grown_labels[blob], return_counts=True)
         region = grown_labels == ids[np.argmax(counts)]
-      wp = _to_world(t_wf, _backproject(depth, k, region))
+      wp = to_world(t_wf, backproject(depth, k, region))
       span = float(np.linalg.norm(np.percentile(wp, 95, 0) - np.percentile(wp, 5, 0)))
       if span > max_extent:
         continue
-    return p, _to_world(t_wf, pts)
+    return p, to_world(t_wf, pts)
   return None
 
 
@@ -258,9 +252,9 @@ def _extended(depth, k, t_wf, labels, ids) -> tuple[np.ndarray, np.ndarray] | No
   cam = t_wf[:3, 3]
   parts = []
   for i in ids:
-    pts = _backproject(depth, k, labels == i)
+    pts = backproject(depth, k, labels == i)
     if len(pts) >= 5:
-      w = _to_world(t_wf, pts)
+      w = to_world(t_wf, pts)
       parts.append((float(np.percentile(np.linalg.norm(w - cam, axis=1), 10)), w))
   if not parts:
     return None
@@ -359,11 +353,12 @@ def observe(
   k = np.asarray(f.K_front, np.float64)
   t_wf = np.asarray(f.T_world_front, np.float64)
   bal = segment.white_balance(rgb)
-  above = above_floor(depth, k, t_wf)
+  zimg = world_depth(depth, k, t_wf)  # once per frame: the floor test and the depth bands
+  above = above_floor(depth, k, t_wf, zimg=zimg)
   out = {}
   cam = t_wf[:3, 3]
   for name, lm in specs.items():
-    hit = detect_points(bal, depth, k, t_wf, lm, above)
+    hit = detect_points(bal, depth, k, t_wf, lm, above, zimg)
     p = None if hit is None else hit[0]
     visible = p is not None
     extra: dict[str, Any] = {}

@@ -339,18 +339,17 @@ def estimate(
   max_corr = jp.maximum(cfg.icp_max_corr_m, cfg.corr_noise_k * sigma)
   res = jax.vmap(fit)(inits)
   normals = _model_normals(model, length, radius)
+
+  def quality(p):
+    """(fitness, inlier rmse) of a pose moved after ICP, as ICP measures them."""
+    return _correspondences(pts, valid, n_pts, model, p, jp.square(max_corr), 1024)[2:]
+
   if cfg.refine_iterations > 0:
     refined = jax.vmap(
       lambda p: refine_visible(
         pts, valid, model, normals, p, sigma, max_corr, cfg.refine_iterations, length, radius
       )
     )(res.pose)
-    max_d2 = jp.square(max_corr)
-
-    def quality(p):
-      _, _, fit_, rmse_ = _correspondences(pts, valid, n_pts, model, p, max_d2, 1024)
-      return fit_, rmse_
-
     fit_r, rmse_r = jax.vmap(quality)(refined)
     res = res._replace(pose=refined, fitness=fit_r, inlier_rmse=rmse_r)
   tol = 3.0 * sigma + 0.01
@@ -391,10 +390,7 @@ def estimate(
       return cost(0.5 * (lo + hi))[1]
 
     placed = jax.vmap(place)(res.pose)
-    max_d2 = jp.square(max_corr)
-    fit_p, rmse_p = jax.vmap(
-      lambda p: _correspondences(pts, valid, n_pts, model, p, max_d2, 1024)[2:]
-    )(placed)
+    fit_p, rmse_p = jax.vmap(quality)(placed)
     res = res._replace(pose=placed, fitness=fit_p, inlier_rmse=rmse_p)
 
   violation = jax.vmap(violation_of)(res.pose)
@@ -435,9 +431,7 @@ def estimate(
       pts, valid, pose, radius, length, sig_r
     )
     supported = contact & (rise <= cfg.support_chi2)
-    _, _, fit_c, rmse_c = _correspondences(
-      pts, valid, n_pts, model, cand, jp.square(max_corr), 1024
-    )
+    fit_c, rmse_c = quality(cand)
     viol_c = violation_of(cand)
     pose = jp.where(supported, cand, pose)
     fitness = jp.where(supported, fit_c, fitness)
