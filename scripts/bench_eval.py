@@ -44,6 +44,61 @@ TIMING_JSON = "bench_timing.json"
 # -- worker: one instrumented run ------------------------------------------------------------------
 
 
+class StackSampler:
+  """Where the threads are: every `period` s, the innermost frame of each thread (other than the
+  sampler's) is tallied twice, by function ("file:function", any code) and by the innermost
+  function of the project (aquacap_mjx/, so that time inside JAX, NumPy or OpenCV is charged to the
+  project code that called it). Threads blocked in a wait are counted too (Future.result, Event
+  .wait, queue.get); their innermost frames say so. A poor man's profiler for many threads, which
+  cProfile does not cover."""
+
+  def __init__(self, period: float = 0.02):
+    self.period = period
+    self.samples = 0
+    self.leaf: dict[str, int] = {}
+    self.project: dict[str, int] = {}
+    self._stop = threading.Event()
+
+  @staticmethod
+  def _name(f) -> str:
+    co = f.f_code
+    parts = Path(co.co_filename).parts
+    return f"{'/'.join(parts[-2:])}:{co.co_name}"
+
+  def _sample(self) -> None:
+    me = threading.get_ident()
+    for tid, f in sys._current_frames().items():
+      if tid == me:
+        continue
+      leaf = self._name(f)
+      proj = None
+      g = f
+      while g is not None:
+        if "aquacap_mjx" in g.f_code.co_filename:
+          proj = self._name(g)
+          break
+        g = g.f_back
+      self.leaf[leaf] = self.leaf.get(leaf, 0) + 1
+      key = f"{proj} <- {leaf}" if proj else f"(no project frame) {leaf}"
+      self.project[key] = self.project.get(key, 0) + 1
+    self.samples += 1
+
+  def run(self) -> None:
+    while not self._stop.wait(self.period):
+      self._sample()
+
+  def top(self, n: int = 40) -> dict:
+    def best(d):
+      return [[k, v] for k, v in sorted(d.items(), key=lambda kv: -kv[1])[:n]]
+
+    return {
+      "period_s": self.period,
+      "samples": self.samples,
+      "by_leaf": best(self.leaf),
+      "by_project_frame": best(self.project),
+    }
+
+
 class Timers:
   def __init__(self):
     self.lock = threading.Lock()
@@ -55,21 +110,27 @@ class Timers:
       "method_s": 0.0,
       "primitive_wait_s": 0.0,
     }
+    self.calls: dict[str, int] = {}
     self.ticks = 0
     self.env_ticks = 0  # sum over ticks of envs that advanced
     self.tick_s = 0.1
     self.t0 = time.monotonic()
     self.run_t0: float | None = None
+    self.in_method: dict[int, float] = {}  # thread id -> start of its running method
 
-  def add(self, k: str, dt: float) -> None:
+  def add(self, k: str, dt: float, calls: int = 0) -> None:
     with self.lock:
       self.t[k] += dt
+      if calls:
+        self.calls[k] = self.calls.get(k, 0) + calls
 
   def snapshot(self) -> dict:
     with self.lock:
       now = time.monotonic()
       out = dict(self.t)
       out["ticks"] = self.ticks
+      out["calls"] = dict(self.calls)
+      out["method_s"] += sum(now - t for t in self.in_method.values())  # methods still running
       out["env_sim_s"] = self.env_ticks * self.tick_s
       out["wall_s"] = now - self.t0
       out["run_wall_s"] = now - self.run_t0 if self.run_t0 else 0.0
@@ -89,21 +150,32 @@ def _worker(out_dir: Path, cfg: dict) -> int:
   from aquacap_mjx.eval import runner, trial
 
   T = Timers()
+  sampler = StackSampler() if cfg.get("sample_stacks") else None
   T.meta = jaxcfg.run_metadata(mujoco=mujoco.__version__)
-  IN_METHOD = threading.local()
+  IN_METHOD: set[int] = (
+    set()
+  )  # envs whose method is running (its programs may run in other threads)
   T.tick_s = float(cfg.get("tick_s", 0.1))
 
+  DEPTH = threading.local()
+
   def timed(obj, name: str, key: str) -> None:
+    """Times obj.name into T[key]; a call made inside another timed call of the same key (e.g.
+    estimate() calling observation()) is not counted twice."""
     fn = getattr(obj, name, None)
     if fn is None or getattr(fn, "_bench_timed", False):
       return
 
     def wrapped(*a, **k):
+      d = getattr(DEPTH, key, 0)
+      setattr(DEPTH, key, d + 1)
       t = time.perf_counter()
       try:
         return fn(*a, **k)
       finally:
-        T.add(key, time.perf_counter() - t)
+        setattr(DEPTH, key, d)
+        if d == 0:
+          T.add(key, time.perf_counter() - t, calls=1)
 
     wrapped._bench_timed = True
     setattr(obj, name, wrapped)
@@ -130,7 +202,8 @@ def _worker(out_dir: Path, cfg: dict) -> int:
       def timed_post(*a, **k):
         t1 = time.perf_counter()
         fut = post(*a, **k)
-        if getattr(IN_METHOD, "on", False):  # not the batch's own settle / after-hold waits
+        env = a[0] if a else k.get("env")
+        if env in IN_METHOD:  # not the batch's own settle / after-hold waits
           fut.add_done_callback(lambda _f: T.add("primitive_wait_s", time.perf_counter() - t1))
         return fut
 
@@ -149,12 +222,17 @@ def _worker(out_dir: Path, cfg: dict) -> int:
 
       def m(api, ctx):
         t = time.perf_counter()
-        IN_METHOD.on = True
+        IN_METHOD.add(ctx.env)
+        tid = threading.get_ident()
+        with T.lock:
+          T.in_method[tid] = t
         try:
           return method(api, ctx)
         finally:
-          IN_METHOD.on = False
-          T.add("method_s", time.perf_counter() - t)
+          IN_METHOD.discard(ctx.env)
+          with T.lock:
+            T.in_method.pop(tid, None)
+          T.add("method_s", time.perf_counter() - t, calls=1)
 
       for a in ("backend", "name", "privileged", "estimates"):
         if hasattr(method, a):
@@ -171,12 +249,20 @@ def _worker(out_dir: Path, cfg: dict) -> int:
   runner.make_client = make_client
   stop = threading.Event()
 
+  def snapshot() -> dict:
+    snap = T.snapshot()
+    if sampler is not None:
+      snap["stacks"] = sampler.top()
+    return snap
+
   def dump():
     while not stop.wait(5.0):
-      (out_dir / TIMING_JSON).write_text(json.dumps(T.snapshot()))
+      (out_dir / TIMING_JSON).write_text(json.dumps(snapshot()))
 
   out_dir.mkdir(parents=True, exist_ok=True)
   threading.Thread(target=dump, daemon=True).start()
+  if sampler is not None:
+    threading.Thread(target=sampler.run, daemon=True, name="bench-sampler").start()
   opts = runner.EvalOptions(
     suite=cfg["suite"],
     tasks=tuple(cfg["tasks"]) if cfg.get("tasks") else None,
@@ -187,7 +273,7 @@ def _worker(out_dir: Path, cfg: dict) -> int:
   )
   res = runner.run_eval(opts, out_dir, quiet=True, trial_batch_cls=TimedTrialBatch)
   stop.set()
-  snap = T.snapshot()
+  snap = snapshot()
   snap["complete"] = res.complete
   (out_dir / TIMING_JSON).write_text(json.dumps(snap))
   return 0
@@ -243,6 +329,7 @@ def bench_one(a, batch: int, base: Path) -> dict:
     "method": a.method,
     "backend": a.backend,
     "batch": batch,
+    "sample_stacks": a.sample_stacks,
   }
   t0 = time.monotonic()
   p = subprocess.Popen(
@@ -288,7 +375,12 @@ def bench_one(a, batch: int, base: Path) -> dict:
     if run_wall
     else None,
     "paper_extrapolation": _paper_extrapolation(recs, agg),
+    "calls": timing.get("calls"),
+    "ticks": timing.get("ticks"),
+    "method_s": round(timing.get("method_s", 0.0), 1),
   }
+  if timing.get("stacks"):
+    out["stacks"] = timing["stacks"]
   if p.returncode not in (0, 1) and not cut:
     out["stderr_tail"] = err[-2000:]
   return out
@@ -314,6 +406,11 @@ def main() -> int:
   p.add_argument("--budget-s", type=float, default=420.0, help="wall budget per batch size")
   p.add_argument("--keep", type=Path, help="keep the run folders here (default: a temp folder)")
   p.add_argument("--out", type=Path)
+  p.add_argument(
+    "--sample-stacks",
+    action="store_true",
+    help="sample every thread's stack every 20 ms and report where the time goes",
+  )
   a = p.parse_args()
   a.trials = a.trials or None
   # The driver never touches a device (on a GPU it would hold memory the worker needs); the
