@@ -71,15 +71,20 @@ class TaskPerception:
     return self._src().estimate(env, target)
 
 
-def _renderer(batch: Any) -> Any:
-  """One Renderer per batch (its jitted casts compile once per world)."""
-  r = getattr(batch, "_aquacap_renderer", None)
-  if r is None:
-    from aquacap_mjx.render.renderer import Renderer
+_RENDERER_LOCK = threading.Lock()
 
-    r = Renderer(batch.world)
-    batch._aquacap_renderer = r
-  return r
+
+def _renderer(batch: Any) -> Any:
+  """One Renderer per batch (its jitted casts compile once per world). Under a lock: every env's
+  worker asks at the start of its first trial, and without it each built (and compiled) its own."""
+  with _RENDERER_LOCK:
+    r = getattr(batch, "_aquacap_renderer", None)
+    if r is None:
+      from aquacap_mjx.render.renderer import Renderer
+
+      r = Renderer(batch.world)
+      batch._aquacap_renderer = r
+    return r
 
 
 def _env_perception_class() -> type:
@@ -110,8 +115,9 @@ class _EnvModel:
       self.geom_size = backend.world.mjx_model.geom_size
       self.geom_rgba = backend.world.mjx_model.geom_rgba
     else:
-      self.geom_size = model["geom_size"][env]
-      self.geom_rgba = model["geom_rgba"][env]
+      from aquacap_mjx.robot.stepper import take_row
+
+      self.geom_size, self.geom_rgba = take_row((model["geom_size"], model["geom_rgba"]), env)
 
 
 def _EnvPerception(*args: Any, **kw: Any) -> Any:  # noqa: N802 - a class built on first use

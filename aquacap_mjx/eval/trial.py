@@ -476,9 +476,7 @@ class TrialBatch:
     self._traj_target: dict[int, str] = {}
     if trajectory_dt is not None:
       self.backend.on_tick = self._sample
-    self._set_row = jax.jit(
-      lambda a, i, v: jax.tree_util.tree_map(lambda x, y: x.at[i].set(y), a, v)
-    )
+    self._set_row = st.put_row  # jitted: one dispatch per pytree
     self._sp_init = jax.jit(self._setpoints_row)
 
   # -- per-trial preparation ---------------------------------------------------------------------
@@ -512,7 +510,7 @@ class TrialBatch:
 
     w = self.world
     vs = w.vehicle_state_ned(ws.data)
-    sp = _row(self.backend.setpoints, 0)
+    sp = st.take_row(self.backend.setpoints, 0)
     q = ws.data.qpos
     opening = sp.gripper_opening
     if self.backend._grip_adr.size:
@@ -778,10 +776,6 @@ class TrialBatch:
 
   def _broken_record(self, task, i, name, e) -> dict[str, Any]:
     return broken_record(task, i, name, e, privileged=self._estimates_arg == "privileged")
-
-
-def _row(batched, env: int):
-  return jax.tree_util.tree_map(lambda a: a[env], batched)
 
 
 def _jsonable(x: Any) -> Any:

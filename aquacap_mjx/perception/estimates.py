@@ -24,7 +24,6 @@ import threading
 from typing import Any
 
 import jax
-import jax.numpy as jp
 import numpy as np
 
 from aquacap_mjx.perception import landmarks as landmarks_lib
@@ -38,6 +37,11 @@ _CONF_COARSE = 0.5  # confidence factor of a position without accepted near-fiel
 def _jitted_estimate(cfg: nearfield.NearfieldConfig):
   """One jitted near-field estimate per configuration, shared by every Perception."""
   return jax.jit(functools.partial(nearfield.estimate, cfg=cfg))
+
+
+# The per-env host path calls these once per observation: jitted, they are one dispatch each
+# instead of a few dozen eager ops (which, over dozens of env threads, serialise on the GIL).
+_project = jax.jit(nearfield.project)
 
 
 def _np(x) -> np.ndarray | None:
@@ -161,10 +165,12 @@ class Perception:
         seed_px, seed_ok = np.asarray(wdet.blob.centroid), True
     track = self._track(key, time_s)
     if not seed_ok and front_pos is not None:
-      uv, front = nearfield.project(k_w, t_ww, front_pos)
+      uv, front = _project(k_w.astype(np.float32), t_ww.astype(np.float32), np.float32(front_pos))
       seed_px, seed_ok = np.asarray(uv), bool(front)
     if not seed_ok and track is not None:
-      uv, front = nearfield.project(k_w, t_ww, track[:3, 3])
+      uv, front = _project(
+        k_w.astype(np.float32), t_ww.astype(np.float32), np.float32(track[:3, 3])
+      )
       seed_px, seed_ok = np.asarray(uv), bool(front)
 
     pos = axis = None
@@ -182,17 +188,18 @@ class Perception:
       if track is not None:
         warm = np.linalg.inv(t_ww) @ track
       vert = t_ww[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+      # Host arrays straight into the jitted call (one transfer each, no eager conversions).
       res = self._nf(
-        jp.asarray(f.wrist_depth, jp.float32),
-        jp.asarray(k_w, jp.float32),
-        jp.asarray(seed_px, jp.float32),
-        jp.asarray(True),
-        jp.float32(spec.size[0]),
-        jp.float32(spec.size[1]),
-        jp.asarray(vert, jp.float32),
-        jp.int32(nearfield.POSES.get(spec.pose, 0)),
-        jp.asarray(warm, jp.float32),
-        jp.asarray(track is not None),
+        np.asarray(f.wrist_depth, np.float32),
+        k_w.astype(np.float32),
+        np.asarray(seed_px, np.float32),
+        np.bool_(True),
+        np.float32(spec.size[0]),
+        np.float32(spec.size[1]),
+        vert.astype(np.float32),
+        np.int32(nearfield.POSES.get(spec.pose, 0)),
+        warm.astype(np.float32),
+        np.bool_(track is not None),
         self_mask=_np(getattr(f, "wrist_self", None)),
       )
       res = jax.device_get(res)
@@ -470,6 +477,12 @@ class PerceptionEstimates:
     # Free water ahead (front depth), for exploration (perception/landmarks.py clearance).
     obs["vehicle"]["clearance_m"] = (
       landmarks_lib.clearance(f.front_depth) if cams["front"] == "ok" else None
+    )
+    # Height of the front camera above the floor it sees (perception/landmarks.py altitude).
+    obs["vehicle"]["altitude_m"] = (
+      landmarks_lib.altitude(f.front_depth, np.asarray(f.K_front), np.asarray(f.T_world_front))
+      if cams["front"] == "ok"
+      else None
     )
     with self._lock:
       self._last[env] = (t, obs)

@@ -94,8 +94,8 @@ class Command:
 
   @staticmethod
   def idle() -> Command:
-    z = jp.array(0.0, jp.float32)
-    return Command(kind=jp.array(IDLE, jp.int32), pos_tol=z, yaw_tol=z, speed_tol=z, deadline=z)
+    z = np.float32(0.0)  # host scalars: no device transfer until a jitted row write takes them
+    return Command(kind=np.int32(IDLE), pos_tol=z, yaw_tol=z, speed_tol=z, deadline=z)
 
 
 @jax.tree_util.register_dataclass
@@ -184,13 +184,33 @@ def yaw_of(quat_wxyz: jax.Array) -> jax.Array:
   return jp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def _set_env(batched, env: int, value):
+# Row reads and writes are jitted: one dispatch per pytree instead of one per leaf (an mjx.Data has
+# about a hundred), which matters when dozens of env threads observe and post at once.
+@jax.jit
+def put_row(batched, env, value):
   """The batched pytree with row `env` replaced by the single-env pytree `value`."""
-  return jax.tree_util.tree_map(lambda a, v: a.at[env].set(v), batched, value)
+  return jax.tree_util.tree_map(lambda a, v: a.at[env].set(jp.asarray(v, a.dtype)), batched, value)
 
 
-def _row(batched, env: int):
+@jax.jit
+def take_row(batched, env):
+  """Row `env` of a batched pytree."""
   return jax.tree_util.tree_map(lambda a: a[env], batched)
+
+
+@jax.jit
+def _idle_rows(cmds: Command, ended: jax.Array) -> Command:
+  """The commands with the rows where `ended` (B,) bool holds set to idle (all zeros)."""
+  return jax.tree_util.tree_map(
+    lambda a: jp.where(ended.reshape((-1,) + (1,) * (a.ndim - 1)), jp.zeros_like(a), a), cmds
+  )
+
+
+@jax.jit
+def _post_rows(sp: Setpoints, cmds: Command, env, changes: dict, cmd: Command):
+  """Set-points and command of env rewritten for a post (one dispatch)."""
+  sp = sp.replace(**{k: getattr(sp, k).at[env].set(v) for k, v in changes.items()})
+  return sp, jax.tree_util.tree_map(lambda a, v: a.at[env].set(v), cmds, cmd)
 
 
 def stack(items: list[Any]) -> Any:
@@ -449,7 +469,8 @@ class MjxBatchBackend:
     """The single mjx.Data of env (a consistent snapshot, taken under the lock)."""
     env = self._env(env)
     with self._lock:
-      return _row(self.wstate.data, env)
+      data = self.wstate.data  # immutable arrays: slicing needs no lock
+    return take_row(data, env)
 
   def env_model(self, env: int) -> Any:
     """The mjx.Model of env: the family's model with the env's task leaves (object sizes, colours)."""
@@ -457,8 +478,8 @@ class MjxBatchBackend:
     if self.env_task is None:
       return self.world.mjx_model
     with self._lock:
-      leaves = _row(self.env_task.model, env)
-    return scene.vary_mjx_model(self.world.mjx_model, leaves)
+      model = self.env_task.model
+    return scene.vary_mjx_model(self.world.mjx_model, take_row(model, env))
 
   def monitor_state(self, env: int) -> Any:
     """The env's monitor state as numpy arrays (None without a monitor)."""
@@ -466,7 +487,8 @@ class MjxBatchBackend:
     if self.mstate is None:
       return None
     with self._lock:
-      return jax.tree_util.tree_map(lambda a: np.asarray(a[env]), self.mstate)
+      ms = self.mstate
+    return jax.tree_util.tree_map(np.asarray, take_row(ms, env))
 
   def _env(self, env: int) -> int:
     if not 0 <= env < self.num_envs:
@@ -501,7 +523,7 @@ class MjxBatchBackend:
     self._closed.setdefault(env, reason)
     if env in self._futures:
       fut, t0 = self._futures.pop(env)
-      self.commands = _set_env(self.commands, env, Command.idle())
+      self.commands = put_row(self.commands, env, Command.idle())
       t = self.sim_time(env)
       fut.set_result(CommandResult(CLOSED, t, t - t0, {}))
     self._lock.notify_all()
@@ -529,7 +551,8 @@ class MjxBatchBackend:
     """The single WorldState of env (under the lock)."""
     env = self._env(env)
     with self._lock:
-      return _row(self.wstate, env)
+      ws = self.wstate
+    return take_row(ws, env)
 
   def monitor_done(self, env: int) -> bool:
     return bool(self._monitor_done[self._env(env)])
@@ -556,20 +579,23 @@ class MjxBatchBackend:
       if "vehicle_pos" in changes:
         changes.setdefault("vehicle_vel", [0.0, 0.0, 0.0])
         changes["vel_t0"] = t0
+      rows = {}
       for k, v in changes.items():
         if k not in fields:
           raise KeyError(f"unknown set-point {k!r}")
         arr = getattr(sp, k)
-        sp = sp.replace(**{k: arr.at[env].set(jp.asarray(v, arr.dtype))})
-      self.setpoints = sp
+        v = np.asarray(v, arr.dtype)
+        if v.shape != arr.shape[1:]:
+          raise ValueError(f"set-point {k!r} must have shape {arr.shape[1:]}, got {v.shape}")
+        rows[k] = v
       cmd = Command(
-        kind=jp.array(kind, jp.int32),
-        pos_tol=jp.array(pos_tol, jp.float32),
-        yaw_tol=jp.array(yaw_tol, jp.float32),
-        speed_tol=jp.array(speed_tol, jp.float32),
-        deadline=jp.array(min(t0 + timeout_s, self._deadline[env]), jp.float32),
+        kind=np.int32(kind),
+        pos_tol=np.float32(pos_tol),
+        yaw_tol=np.float32(yaw_tol),
+        speed_tol=np.float32(speed_tol),
+        deadline=np.float32(min(t0 + timeout_s, self._deadline[env])),
       )
-      self.commands = _set_env(self.commands, env, cmd)
+      self.setpoints, self.commands = _post_rows(sp, self.commands, env, rows, cmd)
       self._futures[env] = (fut, t0)
       self._lock.notify_all()
     return fut
@@ -596,11 +622,13 @@ class MjxBatchBackend:
       self.ticks += 1
       self._monitor_done = done.copy()
       self._refresh_host_state()
-      for env in list(self._futures):
-        if status[env] == RUNNING:
-          continue
+      finished = [env for env in self._futures if status[env] != RUNNING]
+      if finished:
+        ended = np.zeros(self.num_envs, dtype=bool)
+        ended[finished] = True
+        self.commands = _idle_rows(self.commands, ended)
+      for env in finished:
         fut, t0 = self._futures.pop(env)
-        self.commands = _set_env(self.commands, env, Command.idle())
         t = self.sim_time(env)
         fut.set_result(
           CommandResult(
