@@ -3,8 +3,10 @@
 Owns: grey-world white balance (removes the water's colour cast per channel), the HSV colour masks
 of perception.toml, connected components and the choice of the requested target among same-category
 distractors of other colours (and among same-colour blobs by the known size), the visibility reason
-("not_in_view", "too_small", "too_turbid") and a confidence; and `hsv_mask_jax`, the same colour
-test in JAX for the batched path (OpenCV's HSV formula, checked against cv2 in the tests).
+("not_in_view", "too_small", "too_turbid") and a confidence; the visibility range of the water
+from the front image and depth (`visibility`, which decides "too_turbid"); and `hsv_mask_jax`, the
+same colour test in JAX for the batched path (OpenCV's HSV formula, checked against cv2 in the
+tests).
 
 Does not own: the instruction vocabulary (vocab.py), geometry (nearfield.py), or rendering. Host
 functions here take numpy arrays of ONE image.
@@ -14,6 +16,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
+import tomllib
 from typing import Any
 
 import cv2
@@ -22,6 +26,7 @@ import jax.numpy as jp
 import numpy as np
 
 from aquacap_mjx.perception import vocab
+from aquacap_mjx.sim import params
 
 _MIN_RAW_PX = (
   3  # colour pixels (before the opening) that make a target "too small" rather than absent
@@ -50,6 +55,105 @@ def rms_contrast(rgb: np.ndarray) -> float:
   """RMS contrast (std / mean of the grey level) of an image; turbid water flattens it."""
   g = cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2GRAY).astype(np.float32)
   return float(g.std() / max(g.mean(), 1.0))
+
+
+def _turbidity_config() -> dict[str, Any]:
+  return vocab.data()["turbidity"]
+
+
+@functools.cache
+def _camera_gamma() -> float:
+  """The cameras' 8-bit encoding, value = 255 I^(1 / gamma) (models/params/optics.toml [lighting]
+  gamma): a calibrated camera's response curve, which perception assumes as known."""
+  with (params.PARAMS_DIR / "optics.toml").open("rb") as f:
+    return float(tomllib.load(f)["lighting"]["gamma"])
+
+
+@dataclasses.dataclass(frozen=True)
+class Visibility:
+  """How far the water lets the front camera see (perception.toml [turbidity]).
+
+  range_m: the range beyond which every surface the depth sees is lost in the veil; inf when
+  surfaces stay visible as far as the scene goes, nan when the image cannot tell (too little open
+  water or too few surfaces, or no-return pixels that are no smooth veil). noise: the median
+  contrast of the open-water pixels against the fitted veil (their noise); threshold: the contrast
+  a surface needs to count as seen. bins: (lower, upper edge m, pixels, median contrast) per range
+  bin with enough pixels.
+  """
+
+  range_m: float
+  noise: float = math.nan
+  threshold: float = math.nan
+  bins: tuple[tuple[float, float, int, float], ...] = ()
+
+
+def visibility(rgb: np.ndarray, depth: np.ndarray) -> Visibility:
+  """The visibility range of the water in one front image with its depth (no scene knowledge).
+
+  A surface at range z is seen as I = J exp(-beta_D z) + B (1 - exp(-beta_B z)) (Akkaynak &
+  Treibitz 2018), so its difference from the veil B, the colour of open water in the same viewing
+  direction, fades with range. In linear light (the camera's gamma undone, a 3 x 3 median against
+  speckle and marine snow): B per channel is fitted to the no-return pixels as an affine function
+  of the pixel position (the veil brightens smoothly toward the surface), robustly (a refit
+  without residuals over 3 times their median); each surface pixel's contrast is |I - B| / |B|;
+  the open-water pixels' own median contrast is the noise. The visibility is where the tail of
+  range bins whose median contrast stays under snr_k times the noise begins: interpolated in log
+  contrast from the last bin above when the two are neighbours, else (no surface in between to
+  tell) the nearest lost bin's lower edge. rgb (H, W, 3) uint8; depth (H, W) z-depth m, 0 = no return:
+  a long-range depth (the front camera's 30 m) whose no-return pixels are open water."""
+  cfg = _turbidity_config()
+  rgb = np.asarray(rgb)
+  depth = np.asarray(depth, np.float32)
+  if rgb.ndim != 3 or rgb.shape[-1] != 3 or depth.shape != rgb.shape[:2]:
+    raise ValueError(f"rgb (H, W, 3) and depth (H, W) must match; got {rgb.shape}, {depth.shape}")
+  h, w = depth.shape
+  water = (depth <= 0).reshape(-1)
+  share = float(water.mean())
+  min_share = float(cfg["min_water_share"])
+  if share < min_share or 1.0 - share < min_share:
+    return Visibility(math.nan)
+  lin = (cv2.medianBlur(np.ascontiguousarray(rgb, np.uint8), 3).astype(np.float64) / 255.0) ** (
+    _camera_gamma()
+  )
+  lin = lin.reshape(-1, 3)
+  v, u = np.mgrid[0:h, 0:w]
+  a = np.stack([np.ones(h * w), u.reshape(-1) / w - 0.5, v.reshape(-1) / h - 0.5], axis=1)
+  idx = np.flatnonzero(water)
+  coef = np.linalg.lstsq(a[idx], lin[idx], rcond=None)[0]
+  res = np.linalg.norm(lin[idx] - a[idx] @ coef, axis=1)
+  idx = idx[res <= 3.0 * np.median(res)]
+  coef = np.linalg.lstsq(a[idx], lin[idx], rcond=None)[0]
+  veil = a @ coef
+  contrast = np.linalg.norm(lin - veil, axis=1) / np.maximum(np.linalg.norm(veil, axis=1), 1e-4)
+  noise = float(np.median(contrast[water]))
+  if noise > float(cfg["max_water_residual"]):
+    return Visibility(math.nan, noise)
+  thr = float(cfg["snr_k"]) * noise
+  z = depth.reshape(-1)
+  z0, z1, ratio = float(cfg["min_range_m"]), float(cfg["max_range_m"]), float(cfg["bin_ratio"])
+  edges = z0 * ratio ** np.arange(int(math.ceil(math.log(z1 / z0) / math.log(ratio))) + 1)
+  which = np.digitize(z, edges) - 1  # bin i holds edges[i] <= z < edges[i + 1]
+  bins = []
+  for i in range(len(edges) - 1):
+    m = (which == i) & ~water
+    n = int(np.count_nonzero(m))
+    if n >= int(cfg["min_bin_px"]):
+      bins.append((float(edges[i]), float(edges[i + 1]), n, float(np.median(contrast[m]))))
+  if not bins:
+    return Visibility(math.nan, noise, thr)
+  tail = len(bins)
+  while tail > 0 and bins[tail - 1][3] < thr:
+    tail -= 1
+  if tail == len(bins):
+    rng = math.inf  # the farthest surfaces are still seen
+  elif tail == 0 or bins[tail - 1][1] < bins[tail][0]:
+    rng = bins[tail][0]  # no surface between the last seen and the nearest lost: no closer bound
+  else:  # between the last bin seen and the first lost, log contrast linear in range
+    (lo0, hi0, _, c0), (lo1, hi1, _, c1) = bins[tail - 1], bins[tail]
+    za, zb = math.sqrt(lo0 * hi0), math.sqrt(lo1 * hi1)
+    f = (math.log(c0) - math.log(thr)) / max(math.log(c0) - math.log(max(c1, 1e-9)), 1e-9)
+    rng = za + min(max(f, 0.0), 1.0) * (zb - za)
+  return Visibility(float(rng), noise, thr, tuple(bins))
 
 
 def colour_mask(rgb_balanced: np.ndarray, colour: str) -> np.ndarray:
@@ -92,6 +196,7 @@ class Detection:
   mask: np.ndarray | None = None
   candidates: int = 0
   contrast: float = 0.0
+  visibility_m: float = math.nan  # the water's visibility range (`visibility`), when computed
 
   def to_json(self) -> dict[str, Any]:
     b = self.blob
@@ -134,6 +239,9 @@ def detect(
   metric extent cannot be the object (longer than 2 sqrt(L^2 + d^2) or shorter than d / 2) is a
   same-colour structure, not the target. roi: (x, y, w, h) search window (a VLM box), or None.
   Among the remaining blobs the largest wins; its confidence drops with other candidates around.
+  No blob: "too_turbid" when the image has almost no contrast or, with depth, the water's
+  visibility (`visibility`) is under perception.toml [turbidity] min_visibility_m; else
+  "too_small" when pixels of the colour are there, "not_in_view" when none are.
   """
   cfg = vocab.segmentation_config()
   rgb = np.asarray(rgb)
@@ -173,9 +281,13 @@ def detect(
   if not big:
     if contrast < float(cfg["min_contrast"]):
       return Detection(False, "too_turbid", 0.0, candidates=0, contrast=contrast)
+    # Nothing found: is the water hiding it? (Visibility needs the long-range front depth.)
+    vis = math.nan if depth is None else visibility(rgb, depth).range_m
+    if vis < float(_turbidity_config()["min_visibility_m"]):
+      return Detection(False, "too_turbid", 0.0, candidates=0, contrast=contrast, visibility_m=vis)
     # Pixels of the colour that form no blob large enough: something is there but too small.
     reason = "too_small" if blobs or raw_px >= _MIN_RAW_PX else "not_in_view"
-    return Detection(False, reason, 0.0, candidates=len(blobs), contrast=contrast)
+    return Detection(False, reason, 0.0, candidates=len(blobs), contrast=contrast, visibility_m=vis)
   # With depth, a blob with (almost) no return is the open-water background or beyond range.
   if depth is not None:
     with_depth = [b for b in big if b.depth_m is not None]

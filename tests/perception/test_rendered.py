@@ -96,30 +96,67 @@ def test_x_tasks_pick_the_requested_colour(perceptions, task_id):
 
 def test_turbid_water_is_rejected(perceptions):
   # Jerlov 9C at the 0.3 m pre-grasp: the veil takes the target's colour, so no target and no
-  # estimate. The reason is "not_in_view", not "too_turbid": the image keeps an RMS contrast of
-  # 0.14-0.16 (the near floor's texture) at 0.3-3 m standoffs, far above the 0.04 the "too_turbid"
-  # test needs (see the xfail below).
+  # estimate, though it is in the image. The reason is the water: the front image's visibility
+  # (segment.visibility, 1.8 m measured) is under perception.toml [turbidity] min_visibility_m.
   f, w, task, p, a = rendered.frames(
     "pick_redx_shallow", standoff=0.3, optics="turbid", wrist=WRIST
   )
   obs, it = perceptions(task).target(f, key="turbid")
   assert not obs["quality"]["accepted"] and not obs["visible"]
   assert obs["axis"] is None and obs["position"] is None
-  assert obs["quality"]["reason"] == "not_in_view"
+  assert obs["quality"]["reason"] == "too_turbid"
   assert np.sum(np.asarray(f.front_seg) == w.scene.object_geoms[0]) > 50  # it is in the image
 
 
-@pytest.mark.xfail(
-  strict=True,
-  reason="known gap: rendered 9C scenes keep RMS contrast ~0.15 (threshold 0.04), so a target "
-  "lost in turbid water reads not_in_view; a range-aware turbidity estimate is not written yet",
-)
 def test_turbid_water_gives_the_too_turbid_reason(perceptions):
+  # 1.0 m short of the grasp pose (the target 1.4 m from the front camera, 20 px in clear water).
   f, w, task, p, a = rendered.frames(
     "pick_redx_shallow", standoff=1.0, optics="turbid", wrist=WRIST
   )
-  obs, _ = perceptions(task).target(f, key="turbid_reason")
+  obs, it = perceptions(task).target(f, key="turbid_reason")
   assert obs["quality"]["reason"] == "too_turbid"
+  assert it["detection"].visibility_m < vocab.data()["turbidity"]["min_visibility_m"]
+
+
+# The views of this file's clear and coastal tests (pre-grasp standoff, lateral shift) and 9C ones.
+VIEWS = [
+  ("clear", 0.3, 0.0),
+  ("clear", 1.0, 0.0),
+  ("clear", 2.5, 0.0),
+  ("clear", 0.3, 3.0),
+  ("coastal", 0.3, 0.0),
+  ("coastal", 0.5, 0.0),
+  ("coastal", 1.0, 0.0),
+  ("coastal", 0.3, 3.0),
+  ("turbid", 0.3, 0.0),
+  ("turbid", 1.0, 0.0),
+]
+
+
+@pytest.mark.parametrize("optics,standoff,lateral", VIEWS)
+def test_visibility_tells_turbid_water_from_clear_and_coastal(optics, standoff, lateral):
+  # Only 9C is under the "too_turbid" visibility. And the measure is the water's: the image's
+  # contrast against the veil decays with range at a rate between the water's direct and
+  # backscatter coefficients (render/optics.py, from the Jerlov tables; an independent reference),
+  # fitted over the range bins from 0.7 m (past the vehicle light's near field) whose contrast is
+  # over 1.5 x the threshold (clear of the noise floor).
+  from aquacap_mjx.perception import segment
+  from aquacap_mjx.render import load_optics
+
+  f, w, task, p, a = rendered.frames(
+    "pick_redx_shallow", standoff=standoff, lateral=lateral, optics=optics, wrist=WRIST
+  )
+  v = segment.visibility(np.asarray(f.rgb), np.asarray(f.front_depth))
+  lim = float(vocab.data()["turbidity"]["min_visibility_m"])
+  print(f"{optics} standoff {standoff} lateral {lateral}: visibility {v.range_m:.2f} m")
+  assert (v.range_m < lim) == (optics == "turbid"), v.range_m
+  zc = [(np.sqrt(lo * hi), c) for lo, hi, n, c in v.bins if lo >= 0.7 and c >= 1.5 * v.threshold]
+  assert len(zc) >= 4, v.bins
+  z, c = np.array(zc).T
+  rate = -np.polyfit(z, np.log(c), 1)[0]
+  o = load_optics(optics)
+  print(f"  contrast decay {rate:.3f} 1/m, beta_D {o.beta_d}, beta_B {o.beta_b}")
+  assert float(np.min(o.beta_d)) <= rate <= float(np.max(o.beta_b))
 
 
 def test_distant_target_is_too_small(perceptions):
@@ -132,11 +169,12 @@ def test_distant_target_is_too_small(perceptions):
   assert obs["quality"]["reason"] == "too_small"
 
 
-def test_target_out_of_view_is_rejected(perceptions):
+@pytest.mark.parametrize("optics", ["clear", "coastal"])
+def test_target_out_of_view_is_rejected(perceptions, optics):
   f, w, task, p, a = rendered.frames(
-    "pick_redx_shallow", standoff=0.3, lateral=3.0, optics="clear", wrist=WRIST
+    "pick_redx_shallow", standoff=0.3, lateral=3.0, optics=optics, wrist=WRIST
   )
-  obs, _ = perceptions(task).target(f, key="away")
+  obs, _ = perceptions(task).target(f, key=("away", optics))
   assert not obs["visible"] and obs["position"] is None
   assert obs["quality"]["reason"] == "not_in_view"
 

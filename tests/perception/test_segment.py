@@ -115,3 +115,56 @@ def test_bad_image_raises():
     segment.detect(np.zeros((10, 10), np.uint8), "red")
   with pytest.raises(KeyError, match="unknown colour"):
     segment.detect(np.zeros((10, 10, 3), np.uint8), "mauve")
+
+
+# -- visibility: an analytic water, I = J exp(-beta z) + B (1 - exp(-beta z)) --------------------
+
+_B = np.array([0.05, 0.12, 0.10])  # veil, linear light
+_J = np.array([0.50, 0.45, 0.35])  # the floor's unattenuated radiance
+
+
+def _analytic_frame(beta, sigma=0.004, seed=0, h=120, w=160):
+  """Top half open water (no depth return), bottom half a floor whose range grows geometrically
+  from 0.4 m (bottom row) to 12 m (the middle row); Gaussian noise sigma in linear light; 8-bit
+  with the cameras' gamma (optics.toml)."""
+  rng = np.random.default_rng(seed)
+  depth = np.zeros((h, w), np.float32)
+  rows = np.arange(h // 2, h)
+  z = 12.0 * (0.4 / 12.0) ** ((rows - h // 2) / (h - 1 - h // 2))
+  depth[h // 2 :] = z[:, None]
+  t = np.exp(-beta * depth)[..., None]
+  lin = np.where(depth[..., None] > 0, _J * t + _B * (1 - t), _B)
+  lin = lin + sigma * rng.standard_normal(lin.shape)
+  g = segment._camera_gamma()
+  rgb = np.round(255 * np.clip(lin, 0, 1) ** (1 / g)).astype(np.uint8)
+  return rgb, depth
+
+
+@pytest.mark.parametrize("beta", [0.6, 1.0, 1.6])
+def test_visibility_matches_the_analytic_range(beta):
+  # The contrast against the veil is |J - B| exp(-beta z) / |B|: it meets the threshold (5 x the
+  # open water's measured noise) at z = ln(|J - B| / (|B| thr)) / beta.
+  rgb, depth = _analytic_frame(beta)
+  v = segment.visibility(rgb, depth)
+  assert v.threshold == pytest.approx(5.0 * v.noise)
+  c0 = np.linalg.norm(_J - _B) / np.linalg.norm(_B)
+  expect = np.log(c0 / v.threshold) / beta
+  print(f"beta {beta}: visibility {v.range_m:.2f} m, analytic {expect:.2f} m, noise {v.noise:.4f}")
+  assert abs(v.range_m - expect) < 0.1 * expect
+
+
+def test_visibility_is_unbounded_in_clear_water_and_unknown_without_open_water():
+  rgb, depth = _analytic_frame(0.05)
+  assert segment.visibility(rgb, depth).range_m == np.inf  # the 12 m floor still stands out
+  all_floor = np.where(depth > 0, depth, 20.0).astype(np.float32)
+  assert np.isnan(segment.visibility(rgb, all_floor).range_m)  # no veil to compare with
+  with pytest.raises(ValueError, match="must match"):
+    segment.visibility(rgb, depth[:-1])
+
+
+def test_turbid_analytic_water_gives_too_turbid_clear_gives_not_in_view():
+  k = synth.intrinsics(160, 120, 80.0)
+  for beta, reason in ((1.6, "too_turbid"), (0.05, "not_in_view")):
+    rgb, depth = _analytic_frame(beta)
+    det = segment.detect(rgb, "red", size=(0.15, 0.04), depth=depth, intrinsics=k)
+    assert not det.visible and det.reason == reason, (beta, det.reason, det.visibility_m)
