@@ -25,9 +25,11 @@ Owns the "landmarks" field of the structured observation (CONTRACTS.md section 2
               (perception.toml `moving = true`, the boat) are reported per frame, unfused.
               An extended structure (no max_extent_m: a hull, a pipe) is one hypothesis, and
               its entry also carries this frame's "seen": bearing, nearest surface range and
-              the top's depth, for following it at a standoff.
+              the top's depth, for following it at a standoff; for a pipe (trace_cell_m) also a
+              "trace" of the seen surface in horizontal cells, for following it along its length.
   clearance   the free range ahead (metres) in the front depth's centre band: what an explorer
               reads to choose open water.
+  altitude    the front camera's height above the floor seen in the front depth.
 
 Does not own: colour ranges and landmark dimensions (models/params/perception.toml via vocab.py),
 the target's near-field geometry (nearfield.py), the observation's other fields (estimates.py),
@@ -60,6 +62,10 @@ GATE_SIGMAS = 3.0
 EXTENDED_GATE_M = 1e6
 EXTENDED_JOIN_M = 2.0
 MAX_HYPOTHESES = 4
+# Trace of a pipe (perception.toml trace_cell_m): at most this many cells, each from at least this
+# many back-projected points (a few stray pixels are not pipe).
+TRACE_MAX_CELLS = 24
+TRACE_MIN_POINTS = 5
 # Clearance: rows of the front image around the horizon (fraction of the height) and depths
 # under this are the vehicle's own arm, not free water.
 CLEAR_ROWS = (0.35, 0.55)
@@ -84,12 +90,29 @@ def above_floor(depth, k, t_wf, min_height: float = 0.05, zimg=None) -> np.ndarr
   lowest robust horizontal layer of world points (the median depth of the deepest 20 %); None
   without enough returns. zimg: world_depth of the frame (computed here when None)."""
   z = world_depth(depth, k, t_wf) if zimg is None else zimg
-  ret = np.isfinite(z)
-  zs = z[ret]
+  floor = floor_depth(z)
+  if floor is None:
+    return None
+  return np.isfinite(z) & (z < floor - min_height)
+
+
+def floor_depth(zimg: np.ndarray) -> float | None:
+  """NED depth (m) of the floor in a frame's world_depth image: the median of the deepest 20 % of
+  the returns (the lowest robust horizontal layer); None with under 50 returns."""
+  zs = np.asarray(zimg)[np.isfinite(zimg)]
   if len(zs) < 50:
     return None
-  floor = float(np.median(np.sort(zs)[-max(10, len(zs) // 5) :]))
-  return ret & (z < floor - min_height)
+  return float(np.median(np.sort(zs)[-max(10, len(zs) // 5) :]))
+
+
+def altitude(depth, k, t_wf) -> float | None:
+  """Height (m) of the front camera above the floor seen in its depth image (floor_depth), or None
+  when too little of the floor is in view: what a pipe search flies low with."""
+  zimg = world_depth(depth, k, t_wf)
+  floor = floor_depth(zimg)
+  if floor is None:
+    return None
+  return round(floor - float(np.asarray(t_wf)[2, 3]), 2)
 
 
 def clearance(depth, max_range: float = 30.0) -> float:
@@ -135,6 +158,50 @@ def landmark_limits(key: str) -> tuple[float | None, bool]:
   return (None if ext is None else float(ext)), bool(t.get("moving", False))
 
 
+def _colour_mask(bal, colour: str, sat_min: int | None) -> np.ndarray:
+  """segment.colour_mask, with the colour's saturation floor lowered to sat_min when given."""
+  if sat_min is None:
+    return segment.colour_mask(bal, colour)
+  c = vocab.colour_range(colour)
+  hsv = cv2.cvtColor(np.ascontiguousarray(bal, np.uint8), cv2.COLOR_RGB2HSV)
+  m = np.zeros(hsv.shape[:2], bool)
+  for lo, hi in c.hue:
+    lower = np.array([lo, min(sat_min, c.sat_min), c.val_min], np.uint8)
+    upper = np.array([hi, c.sat_max, c.val_max], np.uint8)
+    m |= cv2.inRange(hsv, lower, upper) > 0
+  return m
+
+
+def landmark_trace_cell(key: str) -> float | None:
+  """perception.toml `trace_cell_m` of a landmark (a pipe: its seen surface reported as a trace of
+  cells for following it), or None."""
+  c = vocab.data()["landmarks"].get(key, {}).get("trace_cell_m")
+  return None if c is None else float(c)
+
+
+def trace(pts: np.ndarray, cam: np.ndarray, cell_m: float, max_cells: int = TRACE_MAX_CELLS):
+  """A seen extended structure as horizontal cells of cell_m: per occupied cell (at least
+  TRACE_MIN_POINTS points) the mean north and east of its points and its top (the 10th percentile
+  of their depth), [north, east, top depth] in cm, the max_cells nearest the camera (horizontally)
+  first. What a follower maps the structure from (a thin pipe's cells lie along it)."""
+  pts = np.asarray(pts, np.float64)
+  if len(pts) == 0:
+    return []
+  ij = np.floor(pts[:, :2] / cell_m).astype(np.int64)
+  _, inv, counts = np.unique(ij, axis=0, return_inverse=True, return_counts=True)
+  inv = inv.reshape(-1)
+  cells = []
+  for c in np.nonzero(counts >= TRACE_MIN_POINTS)[0]:
+    q = pts[inv == c]
+    ne = q[:, :2].mean(axis=0)
+    cells.append((float(np.hypot(ne[0] - cam[0], ne[1] - cam[1])), ne, np.percentile(q[:, 2], 10)))
+  cells.sort(key=lambda t: t[0])
+  return [
+    [round(float(ne[0]), 2), round(float(ne[1]), 2), round(float(z), 2)]
+    for _, ne, z in cells[:max_cells]
+  ]
+
+
 def landmark_max_depth(key: str) -> float | None:
   """perception.toml `max_depth_m` of a landmark (a floating one), or None."""
   d = vocab.data()["landmarks"].get(key, {}).get("max_depth_m")
@@ -171,7 +238,7 @@ def detect_points(
   zimg: world_depth of the frame (computed here when None and a depth band applies)."""
   depth = np.asarray(depth)
   colours = landmark_colours(lm.key, lm.colour)
-  mask = segment.colour_mask(bal, colours[0])
+  mask = _colour_mask(bal, colours[0], lm.sat_min)
   for c in colours[1:]:
     mask |= segment.colour_mask(bal, c)
   unsaturated = vocab.colours()[lm.colour].sat_min <= 0
@@ -375,6 +442,9 @@ def observe(
         # (the 20th percentile: a thin mast above the hull is not its top)
         "top_depth_m": round(float(np.percentile(pts[:, 2], 20)), 3),
       }
+      cell = landmark_trace_cell(lm.key)
+      if cell is not None:
+        extra["seen"]["trace"] = trace(pts, cam, cell)
     if tracker is not None and time_s is not None and not moving:
       rng = None if p is None else range_bearing(p, vehicle, t_wf)[0]
       p, visible, age = tracker.update(

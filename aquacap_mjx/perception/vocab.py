@@ -80,6 +80,7 @@ class LandmarkSpec:
   colour: str
   width_m: float
   height_m: float
+  sat_min: int | None = None  # a lower saturation floor for its colour in this scene (or None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,7 +151,9 @@ def landmark_for_scene(key: str, scene_name: str | None) -> LandmarkSpec:
   dia = t.get("diameter_by_scene", {}).get(scene_name)
   w = float(dia) if dia is not None else base.width_m
   h = float(dia) if dia is not None else base.height_m
-  return dataclasses.replace(base, colour=str(colour), width_m=w, height_m=h)
+  sat = t.get("sat_min_by_scene", {}).get(scene_name)
+  sat = None if sat is None else int(sat)
+  return dataclasses.replace(base, colour=str(colour), width_m=w, height_m=h, sat_min=sat)
 
 
 def _default_size(kind: str) -> tuple[float, float]:

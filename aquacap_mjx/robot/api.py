@@ -241,6 +241,21 @@ def _finite(name: str, *vals: float) -> None:
       raise RobotAPIError(f"{name} must be finite numbers, got {vals!r}")
 
 
+# inspect_pipe (ours): the map's cell (the perception trace's 0.5 m), tries per cell, the cone a
+# cell must be in (inside the 30-degree grading cone of tasks/grading.py) and the margin on the
+# flank-facing limit (a flank 60 deg round from the crown faces a camera off the axis by less than
+# asin(tan(depression) / tan(60 deg))).
+PIPE_CELL_M = 0.5
+PIPE_TRIES = 3
+PIPE_CONE_DEG = 27.0
+PIPE_FLANK_MARGIN = 0.8
+PIPE_LEVEL_M = 0.5  # a trace cell this far above or below the mapped pipe's median top is not it
+# orbit_target's map of a structure from its trace (ours): 1 m cells (the hull trace's cell), and
+# the percentile of the cells' tops taken as the structure's top (a mast's few cells lie above it).
+ORBIT_CELL_M = 1.0
+ORBIT_TOP_PERCENTILE = 30.0
+
+
 class RobotAPI(ManipulationAPI):
   """The primitives of one env. Generated programs receive this object's methods by name."""
 
@@ -452,6 +467,7 @@ class RobotAPI(ManipulationAPI):
     speed: float = 0.3,
     explore_m: float = 3.0,
     glance_deg: float = 30.0,
+    altitude: float | None = None,
   ) -> Result:
     """Searches until the estimate source reports `name` visible. First turns in place in
     `turn_step_deg` steps (one full turn), noting the free water ahead at each heading (the
@@ -461,6 +477,9 @@ class RobotAPI(ManipulationAPI):
     ahead is under 2 explore_m (a wall) it turns in place again and takes the most open heading that
     does not lead back. Without clearance it flies an expanding square instead (legs of leg_m, leg_m,
     2 leg_m, 2 leg_m, ... metres, facing along each leg), checking after every step of at most leg_m.
+    altitude: first change depth to fly `altitude` m above the floor (the observation's
+    vehicle.altitude_m, from the front depth; skipped while the floor is not in view) and search at
+    that depth: a target lying on the floor is seen only within a few metres in turbid water.
     ok with data["position"] when found; reason "timeout" after `timeout` s of sim time, "workspace
     limit" when the next step would leave the workspace."""
     _finite("search_for_target", timeout, turn_step_deg, leg_m, speed, explore_m, glance_deg)
@@ -476,8 +495,12 @@ class RobotAPI(ManipulationAPI):
       raise RobotAPIError("explore_m must be within 0.5..10 m")
     if not 0.0 <= glance_deg <= 90.0:
       raise RobotAPIError("glance_deg must be within 0..90")
+    if altitude is not None:
+      _finite("altitude", altitude)
+      if not 0.5 <= altitude <= 20.0:
+        raise RobotAPIError("altitude must be within 0.5..20 m")
     t0 = self._b.sim_time(self._env)
-    args = {"name": name, "timeout": timeout}
+    args = {"name": name, "timeout": timeout, "altitude": altitude}
 
     def found() -> Result | None:
       e = self._est.estimate(self._env, name)
@@ -509,6 +532,20 @@ class RobotAPI(ManipulationAPI):
       return None, clear
 
     yaw0 = math.degrees(self._yaw())
+    if altitude is not None:
+      hit = found()
+      if hit is not None:
+        return hit
+      obs_fn = getattr(self._est, "observation", None)
+      a = (obs_fn(self._env).get("vehicle") or {}).get("altitude_m") if obs_fn else None
+      if a is not None and abs(float(a) - altitude) > 0.3:
+        v = self._vehicle()
+        lim = self.limits
+        z = min(max(float(v[2]) + float(a) - altitude, lim.min_depth + 0.05), lim.max_depth - 0.05)
+        self.move_to(
+          float(v[0]), float(v[1]), z, yaw0, speed, timeout=min(max(left(), 0.1), 60.0),
+          tolerance=0.2,
+        )  # fmt: skip
     hit, clear = scan(yaw0)
     if hit is not None:
       return hit
@@ -671,16 +708,24 @@ class RobotAPI(ManipulationAPI):
     step_m: float = 1.0,
     speed: float = 0.4,
     timeout: float = 240.0,
+    min_altitude: float = 0.7,
   ) -> Result:
     """Circles a large structure seen by the front camera (a landmark of the observation with a
     "seen" entry: a wreck's hull, a pipe), hull-following: each step of step_m metres sideways to
-    starboard while facing what is seen, moving in or out so the nearest seen surface stays
-    `standoff` m away, at `height` m above the highest seen point. When it drops out of view the
-    vehicle turns to port (the way the structure went) until it is seen again. ok after the vehicle
-    has gone laps times round the structure's estimated position (the swept angle about it, so a
-    small loop round a mast does not count as a lap; data: swept_deg, turned_deg, steps); reason
-    "target lost" when a full turn finds nothing, "timeout" after `timeout` s of sim time."""
-    _finite("orbit_target", standoff, height, laps, step_m, speed, timeout)
+    starboard while facing it, moving in or out so the structure stays `standoff` m away, at
+    `height` m above its top (negative: below the top), never under min_altitude m above the floor
+    (the observation's vehicle.altitude_m, when known). Where the seen entry carries a "trace" (the
+    seen surface in cells), the cells seen so far are a map of the structure: the standoff is kept
+    horizontally from the nearest mapped cell, which the vehicle faces, the top is the 30th
+    percentile of the cells' tops (a thin mast is a few cells: it does not lift the orbit), and the
+    orbit goes on from the map while nothing is in view. Without a trace it uses this frame's
+    nearest seen surface and top, and when it drops out of view the vehicle turns to port (the way
+    the structure went) until it is seen again. ok after the vehicle has gone laps times round the
+    structure (the swept angle about the map's centre, else the landmark's estimated position, so a
+    small loop round a mast does not count as a lap; data: swept_deg, turned_deg, steps, cells);
+    reason "target lost" when a full turn finds nothing, "timeout" after `timeout` s of sim
+    time."""
+    _finite("orbit_target", standoff, height, laps, step_m, speed, timeout, min_altitude)
     obs_fn = getattr(self._est, "observation", None)
     if obs_fn is None:
       raise RobotAPIError("orbit_target needs an estimate source with observations")
@@ -696,43 +741,70 @@ class RobotAPI(ManipulationAPI):
       raise RobotAPIError("speed must be positive")
     if not 0 < timeout <= 900.0:
       raise RobotAPIError("timeout must be within 0..900 s")
+    if not 0.0 <= min_altitude <= 10.0:
+      raise RobotAPIError("min_altitude must be within 0..10 m")
     t0 = self._b.sim_time(self._env)
     args = {"name": name, "standoff": standoff, "height": height, "laps": laps}
     lim = self.limits
     turned, swept, steps, lost_turns = 0.0, 0.0, 0, 0
     prev_yaw = math.degrees(self._yaw())
     prev_az: float | None = None
+    cells: dict[tuple[int, int], list] = {}  # 1 m grid key -> [sum of (n, e, top), count]
     while True:
       left = timeout - (self._b.sim_time(self._env) - t0)
-      data = {"swept_deg": round(swept, 1), "turned_deg": round(turned, 1), "steps": steps}
+      data = {
+        "swept_deg": round(swept, 1), "turned_deg": round(turned, 1), "steps": steps,
+        "cells": len(cells),
+      }  # fmt: skip
       if abs(swept) >= 360.0 * laps:
         return self._summary("orbit_target", args, True, "ok", t0, data)
       if left <= 0:
         return self._summary("orbit_target", args, False, "timeout", t0, data)
-      lm = (obs_fn(self._env).get("landmarks") or {}).get(name) or {}
+      obs = obs_fn(self._env)
+      lm = (obs.get("landmarks") or {}).get(name) or {}
       seen = lm.get("seen") if lm.get("visible") else None
+      for p in (seen or {}).get("trace") or []:
+        k = (int(math.floor(p[0] / ORBIT_CELL_M)), int(math.floor(p[1] / ORBIT_CELL_M)))
+        c = cells.setdefault(k, [np.zeros(3), 0])
+        c[0] = c[0] + np.asarray(p, dtype=np.float64)
+        c[1] += 1
       v, yaw = self._vehicle(), math.degrees(self._yaw())
-      if lm.get("position") is not None:  # the angle swept about the structure's estimate
-        c = lm["position"]
-        az = math.degrees(math.atan2(v[1] - c[1], v[0] - c[0]))
+      mapped = np.array([c[0] / c[1] for c in cells.values()]) if cells else None
+      centre = mapped[:, :2].mean(axis=0) if mapped is not None else lm.get("position")
+      if centre is not None:  # the angle swept about the structure
+        az = math.degrees(math.atan2(v[1] - centre[1], v[0] - centre[0]))
         if prev_az is not None:
           swept += _wrap180(az - prev_az)
         prev_az = az
-      if not seen:
+      if mapped is not None:
+        d = mapped[:, :2] - v[:2]
+        dist = np.hypot(d[:, 0], d[:, 1])
+        j = int(np.argmin(dist))
+        face = math.degrees(math.atan2(d[j, 1], d[j, 0]))
+        nearest = float(dist[j])
+        top = float(np.percentile(mapped[:, 2], ORBIT_TOP_PERCENTILE))
+      elif seen:
+        face = yaw + float(seen["bearing_deg"])
+        nearest = float(seen["nearest_m"])
+        top = float(seen["top_depth_m"])
+      else:
+        face = None
+      if face is None:
         if lost_turns >= 12:
           return self._summary("orbit_target", args, False, "target lost", t0, data)
         lost_turns += 1
         self.turn_to(yaw - 30.0, timeout=min(left, 20.0))
       else:
         lost_turns = 0
-        face = yaw + float(seen["bearing_deg"])
-        radial = float(seen["nearest_m"]) - standoff
-        radial = max(-step_m, min(step_m, radial))
+        radial = max(-step_m, min(step_m, nearest - standoff))
         h = math.radians(face)
         fwd = np.array([math.cos(h), math.sin(h)])
         right = np.array([-math.sin(h), math.cos(h)])
         xy = v[:2] + radial * fwd + step_m * right
-        z = float(seen["top_depth_m"]) - height
+        z = top - height
+        alt = (obs.get("vehicle") or {}).get("altitude_m")
+        if alt is not None:  # not into the floor
+          z = min(z, float(v[2]) + float(alt) - min_altitude)
         z = min(max(z, lim.min_depth + 0.05), lim.max_depth - 0.05)
         try:
           self._check_position(float(xy[0]), float(xy[1]), z)
@@ -746,6 +818,167 @@ class RobotAPI(ManipulationAPI):
       now_yaw = math.degrees(self._yaw())
       turned += _wrap180(now_yaw - prev_yaw)
       prev_yaw = now_yaw
+
+  def inspect_pipe(
+    self,
+    name: str,
+    height: float = 0.6,
+    view_m: float = 1.6,
+    range_m: float = 2.8,
+    step_m: float = 0.8,
+    speed: float = 0.3,
+    timeout: float = 300.0,
+  ) -> Result:
+    """Inspects a pipe lying on the floor along its whole length, looking along it from above (a
+    camera looking across a pipe sees only its near flank; one looking along it from above sees
+    the crown and both flanks). `name`: a landmark of the observation whose "seen" entry carries a
+    "trace" (the seen pipe in 0.5 m cells, each with its top). The cells seen so far form a map of
+    the pipe (a cell more than 0.5 m above or below the median top of the mapped and the newly
+    seen cells is something else); a cell counts as inspected once it is seen within range_m of the camera, from above (at
+    least 8 deg down) and nearly along the pipe's local direction (the angle off the axis small
+    enough that both flanks face the camera). The vehicle flies to the viewpoint of the nearest
+    uninspected cell, view_m m behind it along the pipe (either way along it, the nearer; the
+    other way when that one cannot be reached, e.g. against a wall) and `height` m above the
+    pipe's top, facing along the pipe, in steps of at most step_m m, re-reading the observation
+    after each; cells it sees further ahead join the map, so it follows the pipe round bends to its
+    ends. A cell still uninspected after 3 tries is given up. ok when every mapped cell is
+    inspected or given up (data: cells, inspected, given_up, steps); reason "target not visible"
+    when nothing of the pipe has been seen, "timeout" after `timeout` s of sim time."""
+    _finite("inspect_pipe", height, view_m, range_m, step_m, speed, timeout)
+    obs_fn = getattr(self._est, "observation", None)
+    if obs_fn is None:
+      raise RobotAPIError("inspect_pipe needs an estimate source with observations")
+    if not 0.2 <= height <= 3.0:
+      raise RobotAPIError("height must be within 0.2..3 m")
+    if not 0.5 <= view_m <= 3.0:
+      raise RobotAPIError("view_m must be within 0.5..3 m")
+    if not 1.0 <= range_m <= 5.0:
+      raise RobotAPIError("range_m must be within 1..5 m")
+    if not 0.2 <= step_m <= 3.0:
+      raise RobotAPIError("step_m must be within 0.2..3 m")
+    if not 0 < speed:
+      raise RobotAPIError("speed must be positive")
+    if not 0 < timeout <= 900.0:
+      raise RobotAPIError("timeout must be within 0..900 s")
+    t0 = self._b.sim_time(self._env)
+    args = {"name": name, "height": height, "view_m": view_m, "range_m": range_m}
+    lim = self.limits
+    cell = PIPE_CELL_M
+    cells: dict[tuple[int, int], list] = {}  # key -> [sum (3,), count]
+    inspected: set[tuple[int, int]] = set()
+    tries: dict[tuple[int, int], int] = {}
+    blocked: set[tuple[tuple[int, int], int]] = set()
+    steps = 0
+
+    def key(p) -> tuple[int, int]:
+      return (int(math.floor(p[0] / cell)), int(math.floor(p[1] / cell)))
+
+    def centre(k) -> np.ndarray:
+      s, n = cells[k]
+      return s / n
+
+    def axis(k) -> np.ndarray | None:
+      """Unit horizontal direction of the pipe at cell k (PCA of the mapped cells near it)."""
+      c = centre(k)
+      near = [centre(j)[:2] for j in cells if float(np.hypot(*(centre(j)[:2] - c[:2]))) <= 0.8]
+      if len(near) < 2:
+        return None
+      q = np.asarray(near) - np.mean(near, axis=0)
+      _, vec = np.linalg.eigh(q.T @ q)
+      return vec[:, -1] / np.linalg.norm(vec[:, -1])
+
+    def data() -> dict[str, Any]:
+      gave_up = [k for k in cells if k not in inspected and tries.get(k, 0) >= PIPE_TRIES]
+      return {
+        "cells": len(cells), "inspected": len(inspected), "given_up": len(gave_up),
+        "steps": steps,
+      }  # fmt: skip
+
+    while True:
+      left = timeout - (self._b.sim_time(self._env) - t0)
+      lm = (obs_fn(self._env).get("landmarks") or {}).get(name) or {}
+      seen = lm.get("seen") if lm.get("visible") else None
+      v, yaw = self._vehicle(), self._yaw()
+      fwd = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+      now = []
+      trace = (seen or {}).get("trace") or []
+      tops = [float(centre(j)[2]) for j in cells] + [float(p[2]) for p in trace]
+      level = float(np.median(tops)) if len(tops) >= 3 else None
+      for p in trace:
+        p = np.asarray(p, dtype=np.float64)
+        if level is not None and abs(float(p[2]) - level) > PIPE_LEVEL_M:
+          continue  # not the pipe lying on the floor (something else of its colour)
+        k = key(p)
+        if k in cells:
+          cells[k][0] = cells[k][0] + p
+          cells[k][1] += 1
+        else:
+          cells[k] = [p.copy(), 1]
+        now.append(k)
+      for k in now:  # inspected: in range, seen from above, nearly along the pipe, in the cone
+        if k in inspected:
+          continue
+        d = centre(k) - v[:3]
+        dist = float(np.linalg.norm(d))
+        h = float(np.hypot(d[0], d[1]))
+        dep = math.atan2(float(d[2]), max(h, 1e-6))
+        u = axis(k)
+        if dist > range_m or dep < math.radians(8.0) or u is None or h < 1e-3:
+          continue
+        if float(d @ fwd) / dist < math.cos(math.radians(PIPE_CONE_DEG)):
+          continue
+        off = abs(float(u[0] * d[1] - u[1] * d[0])) / h  # sin of the angle off the axis
+        if off <= PIPE_FLANK_MARGIN * math.tan(dep) / math.tan(math.radians(60.0)):
+          inspected.add(k)
+      if not cells:
+        return self._summary("inspect_pipe", args, False, "target not visible", t0, data())
+      if left <= 0:
+        return self._summary("inspect_pipe", args, False, "timeout", t0, data())
+      # The next viewpoint: the nearest one of an uninspected cell (either way along the pipe).
+      best = None
+      for k in cells:
+        if k in inspected or tries.get(k, 0) >= PIPE_TRIES:
+          continue
+        c = centre(k)
+        u = axis(k)
+        if u is None:
+          d = c[:2] - v[:2]
+          n = float(np.hypot(*d))
+          u = d / n if n > 1e-6 else fwd[:2]
+          signs = (1,)
+        else:
+          signs = (1, -1)
+        for sgn in signs:
+          if (k, sgn) in blocked:
+            continue
+          look = sgn * u
+          vp = np.array([*(c[:2] - view_m * look), c[2] - height])
+          cost = float(np.linalg.norm(vp[:2] - v[:2])) + 0.5 * (1.0 - float(look @ fwd[:2]))
+          if best is None or cost < best[0]:
+            best = (cost, k, sgn, vp, look)
+      if best is None:
+        return self._summary("inspect_pipe", args, True, "ok", t0, data())
+      _, k, sgn, vp, look = best
+      vp[2] = min(max(vp[2], lim.min_depth + 0.05), lim.max_depth - 0.05)
+      to = vp - v[:3]
+      dist = float(np.linalg.norm(to))
+      last = dist <= step_m
+      wp = vp if last else v[:3] + to * (step_m / dist)
+      try:
+        self._check_position(float(wp[0]), float(wp[1]), float(wp[2]))
+      except RobotAPIError:
+        blocked.add((k, sgn))
+        continue
+      r = self.move_to(
+        float(wp[0]), float(wp[1]), float(wp[2]), math.degrees(math.atan2(look[1], look[0])),
+        speed, timeout=min(left, 4.0 + 2.0 * min(dist, step_m) / min(speed, lim.max_speed)),
+        tolerance=0.25, settle=False,
+      )  # fmt: skip
+      steps += 1
+      if last:
+        tries[k] = tries.get(k, 0) + 1
+      if not r.ok and float(r.errors.get("position_m", 0.0)) > 0.5 * min(dist, step_m):
+        blocked.add((k, sgn))  # could not get there (a wall, the structure): the other way
 
   def follow_target(
     self,
