@@ -250,6 +250,9 @@ PIPE_TRIES = 3
 PIPE_CONE_DEG = 27.0
 PIPE_FLANK_MARGIN = 0.8
 PIPE_LEVEL_M = 0.5  # a trace cell this far above or below the mapped pipe's median top is not it
+# Past each end of the mapped pipe: this far beyond it, looking along and this far to either side.
+PIPE_PROBE_M = 1.0
+PIPE_GLANCE_DEG = 35.0
 # orbit_target's map of a structure from its trace (ours): 1 m cells (the hull trace's cell), and
 # the percentile of the cells' tops taken as the structure's top (a mast's few cells lie above it).
 ORBIT_CELL_M = 1.0
@@ -841,8 +844,10 @@ class RobotAPI(ManipulationAPI):
     other way when that one cannot be reached, e.g. against a wall) and `height` m above the
     pipe's top, facing along the pipe, in steps of at most step_m m, re-reading the observation
     after each; cells it sees further ahead join the map, so it follows the pipe round bends to its
-    ends. A cell still uninspected after 3 tries is given up. ok when every mapped cell is
-    inspected or given up (data: cells, inspected, given_up, steps); reason "target not visible"
+    ends. A cell still uninspected after 3 tries is given up. When every mapped cell is inspected
+    or given up, it flies 1 m past each end of the map in turn, looking along the pipe and 35 deg
+    to either side (the pipe may go on where its colour faded, or round a bend). ok when that finds
+    nothing new (data: cells, inspected, given_up, steps); reason "target not visible"
     when nothing of the pipe has been seen, "timeout" after `timeout` s of sim time."""
     _finite("inspect_pipe", height, view_m, range_m, step_m, speed, timeout)
     obs_fn = getattr(self._est, "observation", None)
@@ -868,6 +873,8 @@ class RobotAPI(ManipulationAPI):
     inspected: set[tuple[int, int]] = set()
     tries: dict[tuple[int, int], int] = {}
     blocked: set[tuple[tuple[int, int], int]] = set()
+    probed: set[tuple[tuple[int, int], bool]] = set()  # (cell, which way out) looked past
+    probes: list[tuple[np.ndarray, float]] = []
     steps = 0
 
     def key(p) -> tuple[int, int]:
@@ -956,8 +963,49 @@ class RobotAPI(ManipulationAPI):
           cost = float(np.linalg.norm(vp[:2] - v[:2])) + 0.5 * (1.0 - float(look @ fwd[:2]))
           if best is None or cost < best[0]:
             best = (cost, k, sgn, vp, look)
+      if best is not None:
+        probes.clear()
+      elif not probes:
+        # Everything mapped is inspected: look past the nearest unprobed end of the map (the pipe
+        # may go on where its colour faded or round a bend out of view), else done.
+        ends = []
+        for k in cells:
+          u = axis(k)
+          if u is None:
+            continue
+          c = centre(k)
+          proj = [float((centre(j)[:2] - c[:2]) @ u) for j in cells
+                  if float(np.hypot(*(centre(j)[:2] - c[:2]))) <= 1.2]  # fmt: skip
+          if min(proj) > -0.1:
+            ends.append((k, c, -u, False))
+          if max(proj) < 0.1:
+            ends.append((k, c, u, True))
+        todo = [e for e in ends if (e[0], e[3]) not in probed]
+        if not todo:
+          return self._summary("inspect_pipe", args, True, "ok", t0, data())
+        _, c, out, _ = min(todo, key=lambda e: float(np.hypot(*(e[1][:2] - v[:2]))))
+        for j, cj, oj, sj in ends:  # this end (both columns of cells of a pipe on a cell boundary)
+          if float(np.hypot(*(cj[:2] - c[:2]))) <= 0.6 and float(oj @ out) > 0.5:
+            probed.add((j, sj))
+        at = np.array([*(c[:2] + PIPE_PROBE_M * out), c[2] - height])
+        yaw_out = math.degrees(math.atan2(out[1], out[0]))
+        probes.extend((at, yaw_out + g) for g in (0.0, PIPE_GLANCE_DEG, -PIPE_GLANCE_DEG))
       if best is None:
-        return self._summary("inspect_pipe", args, True, "ok", t0, data())
+        at, yaw_p = probes.pop(0)
+        at = at.copy()
+        at[2] = min(max(at[2], lim.min_depth + 0.05), lim.max_depth - 0.05)
+        try:
+          self._check_position(float(at[0]), float(at[1]), float(at[2]))
+        except RobotAPIError:
+          continue
+        d = float(np.linalg.norm(at - v[:3]))
+        self.move_to(
+          float(at[0]), float(at[1]), float(at[2]), yaw_p, speed,
+          timeout=min(left, 10.0 + 2.0 * d / min(speed, lim.max_speed)), tolerance=0.3,
+          settle=False,
+        )  # fmt: skip
+        steps += 1
+        continue
       _, k, sgn, vp, look = best
       vp[2] = min(max(vp[2], lim.min_depth + 0.05), lim.max_depth - 0.05)
       to = vp - v[:3]

@@ -53,8 +53,8 @@ class PipeSource:
 
   name = "test"
 
-  def __init__(self, backend, stray=False):
-    self.b = backend
+  def __init__(self, backend, stray=False, see_m=8.0):
+    self.b, self.see_m = backend, see_m
     xy, _ = _polyline(PIPE, 0.05)
     self.pts = np.c_[xy, np.full(len(xy), CROWN)]
     self.stray = np.array([[3.0, -1.6, 1.8], [3.2, -1.6, 1.9]]) if stray else None
@@ -63,7 +63,7 @@ class PipeSource:
     return api_lib.TargetEstimate(False, None, None, 0.0, self.name)
 
   def observation(self, env):
-    pts = self.pts[_in_view(self.b, self.pts)]
+    pts = self.pts[_in_view(self.b, self.pts, self.see_m)]
     if self.stray is not None:
       pts = np.r_[pts, self.stray[_in_view(self.b, self.stray)]]
     lm = {"visible": len(pts) > 0, "position": None}
@@ -115,6 +115,16 @@ def test_inspect_pipe_ignores_a_stray_patch_far_above_the_pipe():
   r = api_lib.RobotAPI(b, 0, PipeSource(b, stray=True)).inspect_pipe("pipe", timeout=900.0)
   assert r.ok, r
   assert min(p[2] for p, _ in b.track) >= 3.0 - 1e-6  # never climbed toward the patch
+
+
+def test_inspect_pipe_looks_past_the_end_of_what_it_mapped():
+  # Its colour carries only 2.5 m: the map ends short of the bend, beyond which only a look past
+  # the end (and to the side) finds the rest.
+  start = [-1.8, 0.2, 3.0]
+  b = KinematicBackend(start, yaw_deg=0.0)
+  r = api_lib.RobotAPI(b, 0, PipeSource(b, see_m=2.5)).inspect_pipe("pipe", timeout=900.0)
+  assert r.ok, r
+  assert _coverage(b.track, start) >= 0.8
 
 
 def test_inspect_pipe_without_a_pipe_in_view_says_so():
