@@ -25,8 +25,9 @@ Owns the "landmarks" field of the structured observation (CONTRACTS.md section 2
               (perception.toml `moving = true`, the boat) are reported per frame, unfused.
               An extended structure (no max_extent_m: a hull, a pipe) is one hypothesis, and
               its entry also carries this frame's "seen": bearing, nearest surface range and
-              the top's depth, for following it at a standoff; for a pipe (trace_cell_m) also a
-              "trace" of the seen surface in horizontal cells, for following it along its length.
+              the top's depth, for following it at a standoff; with perception.toml trace_cell_m
+              (a pipe, a hull) also a "trace" of the seen surface in horizontal cells (position and
+              top), what a pipe inspection and a hull orbit map the structure from.
   clearance   the free range ahead (metres) in the front depth's centre band: what an explorer
               reads to choose open water.
   altitude    the front camera's height above the floor seen in the front depth.
