@@ -547,6 +547,7 @@ def _program(action: dict[str, Any], obs: dict[str, Any], sigs, cons, instructio
       timeout=round(budget * share if rest else budget, 1),
     ):
       _scan_ship(w, obs, budget, cons)
+      rest = []
     for standoff, height, _ in rest:  # the rest of the action's time, less a second's margin
       w.raw(
         f"r = orbit_target(name={tname!r}, standoff={standoff!r}, height={height!r}, "
