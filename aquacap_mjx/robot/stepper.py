@@ -316,18 +316,35 @@ class MjxBatchBackend:
     self._tick = jax.jit(jax.vmap(self._env_tick))
     self.object_names = tuple(o.name for o in world.scene.config.objects)
     bodies = world.scene.object_bodies
-    self._vehicle_states = jax.jit(
+    vehicle_states = (
       jax.vmap(world.vehicle_state_ned)
       if world.has_vehicle
       else jax.vmap(lambda d: jp.zeros(13, jp.float32))
     )
-    self._object_states = jax.jit(
-      jax.vmap(
-        lambda d: (
-          jp.stack([world.body_state_ned(d, b) for b in bodies]) if bodies else jp.zeros((0, 13))
-        )
+    object_states = jax.vmap(
+      lambda d: (
+        jp.stack([world.body_state_ned(d, b) for b in bodies]) if bodies else jp.zeros((0, 13))
       )
     )
+    arm_adr, grip_adr, boat = np.asarray(self._arm_adr), np.asarray(self._grip_adr), self._boat
+
+    def host_arrays(ws: world_lib.WorldState, sp: Setpoints) -> dict[str, jax.Array]:
+      d = ws.data
+      out = {
+        "vehicle": vehicle_states(d),
+        "objects": object_states(d),  # (B, n_obj, 13)
+        "arm_q": d.qpos[:, arm_adr],
+        "gripper_opening": d.qpos[:, grip_adr].sum(-1),
+        "time": d.time,
+        "faulted": ws.faulted,
+        "gripper_setpoint": sp.gripper_opening,
+      }
+      if boat >= 0:
+        out["boat"] = d.mocap_pos[:, boat] * jp.asarray(frames.F.diagonal())
+      return out
+
+    # What the host reads of every env after a tick, in one jitted call and one transfer.
+    self._host_arrays = jax.jit(host_arrays)
     self._lock = threading.Condition()
     self._futures: dict[int, tuple[concurrent.futures.Future, float]] = {}
     self._paused = np.zeros(num_envs, dtype=bool)
@@ -424,27 +441,10 @@ class MjxBatchBackend:
   )
 
   def _refresh_host_state(self) -> None:
-    vs = np.asarray(self._vehicle_states(self.wstate.data))
-    objs = np.asarray(self._object_states(self.wstate.data))  # (B, n_obj, 13)
-    qpos = np.asarray(self.wstate.data.qpos)
-    t = np.asarray(self.wstate.data.time)
-    faulted = np.asarray(self.wstate.faulted)
-    grip_sp = np.asarray(self.setpoints.gripper_opening)
-    boat = None
-    if self._boat >= 0:
-      boat = np.asarray(self.wstate.data.mocap_pos)[:, self._boat] * frames.F.diagonal()
+    # "objects" and "boat" are privileged: only PrivilegedEstimates and the grader read them.
+    h = jax.device_get(self._host_arrays(self.wstate, self.setpoints))
     for i in range(self.num_envs):
-      self._host_state[i] = {
-        "vehicle": vs[i],
-        "arm_q": qpos[i][np.asarray(self._arm_adr)],
-        "gripper_opening": np.array(qpos[i][np.asarray(self._grip_adr)].sum()),
-        "time": np.array(t[i]),
-        "faulted": np.array(faulted[i]),
-        "gripper_setpoint": np.array(grip_sp[i]),
-        "objects": objs[i],  # privileged: only PrivilegedEstimates and the grader read it
-      }
-      if boat is not None:
-        self._host_state[i]["boat"] = boat[i]  # privileged too: NED position of the boat
+      self._host_state[i] = {k: np.asarray(v[i]) for k, v in h.items()}
 
   def sim_time(self, env: int) -> float:
     return float(self._host_state[self._env(env)]["time"])
@@ -614,9 +614,7 @@ class MjxBatchBackend:
       sp, cmds, task, ms = self.setpoints, self.commands, self.env_task, self.mstate
       ws, cs = self.wstate, self.cstate
     ws, cs, ms, status, errors, done = self._tick(sp, cmds, ws, cs, active, task, ms)
-    status = np.asarray(status)
-    errors = np.asarray(errors)
-    done = np.asarray(done)
+    status, errors, done = jax.device_get((status, errors, done))
     with self._lock:
       self.wstate, self.cstate, self.mstate = ws, cs, ms
       self.ticks += 1
@@ -638,7 +636,7 @@ class MjxBatchBackend:
             errors=dict(zip(self._ERROR_NAMES, map(float, errors[env]), strict=True)),
           )
         )
-      faulted = np.asarray(self.wstate.faulted)
+      faulted = [bool(h["faulted"]) for h in self._host_state]  # refreshed above
       for env in range(self.num_envs):
         if env in self._closed:
           continue
