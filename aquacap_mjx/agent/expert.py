@@ -15,6 +15,7 @@ Does not own the primitives (robot/api.py, robot/manipulation.py), the trial run
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -68,7 +69,7 @@ class Expert:
   def cover(self, api, ctx, log) -> None:
     """Flies a view plan over the coverage samples (see plan_coverage)."""
     pos = np.asarray(api.observe()["vehicle"]["position"])
-    plan = plan_coverage(ctx.task, pos)
+    plan = plan_coverage(ctx.task, pos, COVER_TARGET, VIEW_MARGIN)
     log["viewpoints"] = len(plan)
     for k, (p, yaw) in enumerate(plan):
       left = ctx.time_left()
@@ -195,10 +196,24 @@ def _yaw_rot(yaw: np.ndarray) -> np.ndarray:
 
 
 def visible(
-  cfg: grading.CoverageConfig, points: np.ndarray, normals: np.ndarray, pos: np.ndarray, yaw
+  cfg: grading.CoverageConfig,
+  points: np.ndarray,
+  normals: np.ndarray,
+  pos: np.ndarray,
+  yaw,
+  margin: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> np.ndarray:
   """(C, K) bool: grading.points_in_view for C level vehicle poses (pos (C, 3) NED, yaw (C,) rad),
-  in numpy (the planner's model of the grader)."""
+  in numpy (the planner's model of the grader). margin: (range m, cone angle rad, facing cosine)
+  taken off the grader's max range and half angle and added to its min facing cosine (0: the
+  grader's test exactly)."""
+  dr, da, df = margin
+  cfg = dataclasses.replace(
+    cfg,
+    max_range_m=cfg.max_range_m - dr,
+    half_angle_rad=cfg.half_angle_rad - da,
+    min_facing_cos=cfg.min_facing_cos + df,
+  )
   off, fwd = _camera(cfg)
   rot = _yaw_rot(np.asarray(yaw, dtype=np.float64))  # (C, 3, 3)
   cam = pos + rot @ off
@@ -308,16 +323,30 @@ def _segment_clear(statics, a: np.ndarray, b: np.ndarray, clearance: float) -> b
 
 
 VIEW_CLEARANCE = 0.9  # m from obstacles at a viewpoint: the hull proxy's 0.3 m plus 0.6 m margin
+# The planner's view test, made stricter than the grader's by (range m, cone angle rad, facing
+# cosine): the viewpoints are flown as pass-through waypoints (move_to settle=False: within 0.3 m,
+# heading within 10 deg), so a sample at the edge of the grader's range, cone or facing test from
+# the exact viewpoint is often missed from where the vehicle really passes. Plans to the grader's
+# exact edges (0.92 of the samples) kept 0.63-0.79 under such errors (30 random draws per plan,
+# scan_ship_modern trials 0-4) and flew 0.75-0.83 (GPU calibration: trial 4 failed at 0.75); with
+# this margin and COVER_TARGET the same draws keep 0.89-0.93 (scan_ship_modern) and 0.86-0.97
+# (the other coverage tasks).
+VIEW_MARGIN = (0.3, math.radians(10.0), 0.1)
+COVER_TARGET = 0.85  # of the samples under the strict test (the grader's threshold is 0.8)
 TRANSIT_CLEARANCE = 0.6  # m along transit lines
 
 
 def plan_coverage(
-  task: suite.TaskSpec, start: np.ndarray, target: float = 0.92
+  task: suite.TaskSpec,
+  start: np.ndarray,
+  target: float = 0.92,
+  margin: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> list[tuple[np.ndarray, float]]:
   """[(position NED (3,), yaw deg)] viewpoints covering `target` of the task's coverage samples
   (the grader needs cfg.threshold), chosen greedily by new points per metre travelled, ordered
   from the start, VIEW_CLEARANCE away from every obstacle, with climbs over the structure where a
-  transit line would pass near it. Pure numpy over the task's samples and the scene's statics
+  transit line would pass near it. margin: the view test's margin (visible; the expert flies
+  VIEW_MARGIN with COVER_TARGET). Pure numpy over the task's samples and the scene's statics
   (privileged map knowledge)."""
   cfg = suite.grading_config(task)
   pts, nrm = suite.coverage_samples(task)
@@ -326,7 +355,7 @@ def plan_coverage(
   cand_p, cand_y = _candidates(pts, nrm, cfg, floor, clearance=0.5)
   keep = obstacle_distance(fam.statics, cand_p) >= VIEW_CLEARANCE
   cand_p, cand_y = cand_p[keep], cand_y[keep]
-  vis = visible(cfg, pts, nrm, cand_p, cand_y)
+  vis = visible(cfg, pts, nrm, cand_p, cand_y, margin)
   need = math.ceil(target * len(pts))
   covered = np.zeros(len(pts), bool)
   order: list[int] = []

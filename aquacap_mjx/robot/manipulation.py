@@ -55,6 +55,12 @@ PREGRASP = 0.08  # m: the gripper stops this far short of the target before movi
 # kept because the holds below were measured with it (red target: 3.9 mm of slip, mostly down,
 # over 20 s lifted).
 GRASP_DEPTH = 0.0035
+# Top grasps aim at the pads' middle instead (no GRASP_DEPTH): the vehicle, not the arm, makes the
+# last correction there (to 3-4 mm), and GRASP_DEPTH plus that error put lying pipe0 8.6 mm toward
+# the palm, past the pads' straight part, on their rounded ends; the squeeze then pushed it further
+# toward the palm until it left the fingers 7 s after the lift (pick_pipe0_shallow trial 0: the
+# GPU calibration's one pipe0 failure, and on CPU with a polled hold).
+TOP_GRASP_DEPTH = 0.0
 WAYPOINT_STEP = 0.02  # m between IK waypoints on a straight end-effector path
 ALIGN_TOLERANCE = 0.01  # m: grasp centre within this of the goal counts as aligned
 FINE_TOLERANCE = 0.001  # m: a final residual above this gets one corrective step
@@ -71,6 +77,10 @@ VEHICLE_SPEED = 0.2  # m/s: manipulation moves the vehicle gently
 LIFT_SPEED = (
   0.05  # m/s: lifting and placing, gentler still (a held object's inertia loads the pads)
 )
+SAG_TOLERANCE = 0.01  # rad: a held load's residual joint sag that lift() leaves alone
+SAG_STEPS = 3  # set-point corrections for a held load (see _hold_arm_under_load)
+SAG_SETTLE = 0.6  # s of sim time after each (0.5 rad/s servos, about 5 time constants)
+SAG_MAX_STEP = 0.3  # rad per correction: the servos saturate (9 N m) at 0.3 rad of error
 
 
 @dataclasses.dataclass(frozen=True)
@@ -491,9 +501,10 @@ class ManipulationAPI:
     it, then the arm moves in along a straight line, re-reading the estimate at each 2 cm step;
     top: above it, then the vehicle descends at 5 cm/s and the arm makes the last correction).
     Uses the estimate source only (perception; ground truth only with the privileged source).
-    The grasp centre ends 3.5 mm past the target's centre along the approach (the object sits
-    slightly nearer the palm). ok when it ends within 1 cm of that goal. Result errors:
-    grasp_center_m; data: mode ("side" | "top"), target_position (NED m), gripper."""
+    From the side the grasp centre ends 3.5 mm past the target's centre along the approach (the
+    object sits slightly nearer the palm); from above on it. ok when it ends within 1 cm of that
+    goal. Result errors: grasp_center_m; data: mode ("side" | "top"), target_position (NED m),
+    gripper."""
     _finite_args("align_with_target", height=height, timeout=timeout)
     if not 0.0 <= height <= 0.3:
       raise _error("align_with_target: height must be within 0..0.3 m")
@@ -586,13 +597,15 @@ class ManipulationAPI:
         {**data, "gripper": self._gripper()},
       )
 
+    depth = GRASP_DEPTH if mode == "side" else TOP_GRASP_DEPTH
+
     def goal_body() -> np.ndarray:
       e = self._estimate(name)
       q = p if (not e.visible or e.position is None) else np.asarray(e.position, np.float64)
       vp, vr = self._vehicle_pose()
       _, a = self._grasp_center()
       # GRASP_DEPTH past the centre along the approach axis: the object sits deeper in the pads.
-      return vr.T @ (q + np.array([0.0, 0.0, -height]) - vp) + GRASP_DEPTH * a
+      return vr.T @ (q + np.array([0.0, 0.0, -height]) - vp) + depth * a
 
     def pre_body() -> np.ndarray:
       return goal_body() + pre_frd
@@ -659,10 +672,11 @@ class ManipulationAPI:
 
   def lift(self, height: float = 0.1, timeout: float = 30.0):
     """Raises whatever the gripper holds by `height` m (0.01..1.0) by moving the vehicle up at
-    0.05 m/s, the arm keeping its pose, then holds station there. Refused (RobotAPIError) if the
-    vehicle would rise above the depth limit. ok when the vehicle rose by `height` (within 3 cm)
-    and the object is still held. Result errors: position_m; data: lift_m (vehicle rise),
-    gripper."""
+    0.05 m/s, the arm keeping its pose (its set-point is then raised until the joints sit on that
+    pose again under the object's weight), then holds station there. Refused (RobotAPIError) if
+    the vehicle would rise above the depth limit. ok when the vehicle rose by `height` (within
+    3 cm) and the object is still held. Result errors: position_m; data: lift_m (vehicle rise),
+    arm_sag_rad (the load's joint sag before the correction), gripper."""
     _finite_args("lift", height=height, timeout=timeout)
     if not 0.01 <= height <= 1.0:
       raise _error("lift: height must be within 0.01..1.0 m")
@@ -673,13 +687,38 @@ class ManipulationAPI:
     goal = pos + np.array([0.0, 0.0, -height])
     yaw = math.atan2(rot[1, 0], rot[0, 0])
     r = self._post_vehicle("lift", {"height": height}, goal, yaw, timeout, speed=LIFT_SPEED)
+    sag = 0.0
+    if r.ok and self._gripper()["holding"]:
+      sag = self._hold_arm_under_load(t0 + self._timeout(timeout))
     now, _ = self._vehicle_pose()
     g = self._gripper()
     risen = float(pos[2] - now[2])
     ok = r.ok and g["holding"]
     reason = "ok" if ok else (r.reason if not r.ok else "the object is no longer held")
-    data = {**r.data, "lift_m": round(risen, 4), "gripper": g}
+    data = {**r.data, "lift_m": round(risen, 4), "arm_sag_rad": round(sag, 4), "gripper": g}
     return _result(ok, reason, r.errors, self._now() - t0, data)
+
+  def _hold_arm_under_load(self, end: float) -> float:
+    """Cancels the arm's sag under a held object: the servos (kp 30 N m/rad) compensate the arm's
+    own static load only (control.arm.hold_ctrl), so a payload's weight pulls each joint off its
+    set-point by torque / kp (a 7.9 N pipe held 0.45 m out: 0.11 rad on D, 6.7 cm at the pads).
+    The set-point is raised by the measured error until the joints sit on the commanded pose
+    (SAG_STEPS corrections, each settled SAG_SETTLE s; the raised set-point stays while the object
+    is held). Returns the sag before the correction (rad, the largest joint error)."""
+    k = self._mk()
+    lo, hi = np.asarray(k.arm.lower), np.asarray(k.arm.upper)
+    want = self._arm_setpoint()
+    q0 = np.asarray(self._b.state(self._env)["arm_q"], np.float64)
+    sag = float(np.max(np.abs(want - q0)))
+    cmd = want.copy()
+    for _ in range(SAG_STEPS):
+      q = np.asarray(self._b.state(self._env)["arm_q"], np.float64)
+      err = want - q
+      if float(np.max(np.abs(err))) <= SAG_TOLERANCE or end - self._now() <= SAG_SETTLE:
+        break
+      cmd = np.clip(cmd + np.clip(err, -SAG_MAX_STEP, SAG_MAX_STEP), lo, hi)
+      self._run("lift/arm_load", {}, {"arm_q": [float(v) for v in cmd]}, st.WAIT, SAG_SETTLE)
+    return sag
 
   def place(
     self,

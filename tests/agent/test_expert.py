@@ -21,18 +21,11 @@ def test_coverage_plan_reaches_the_threshold_in_time(task_id):
   cfg = suite.grading_config(task)
   pts, nrm = suite.coverage_samples(task)
   init = suite.trial_init(task, 0)
-  plan = expert.plan_coverage(task, np.asarray(init.vehicle_pos_ned))
+  plan = expert.plan_coverage(
+    task, np.asarray(init.vehicle_pos_ned), expert.COVER_TARGET, expert.VIEW_MARGIN
+  )
   # The grader's own view test (grading.points_in_view, JAX) at the viewpoints, level vehicle.
-  covered = np.zeros(len(pts), bool)
-  for p, yaw in plan:
-    y = math.radians(yaw)
-    rot = jp.asarray(
-      [[math.cos(y), -math.sin(y), 0.0], [math.sin(y), math.cos(y), 0.0], [0, 0, 1.0]]
-    )
-    covered |= np.asarray(
-      grading.points_in_view(cfg, jp.asarray(pts), jp.asarray(nrm), jp.asarray(p), rot)
-    )
-  assert covered.sum() >= cfg.needed_points(len(pts))
+  assert _grader_coverage(cfg, pts, nrm, plan) >= cfg.needed_points(len(pts))
   # Flown at 0.5 m/s, the path fits the time limit with room for turns.
   length = sum(
     float(np.linalg.norm(b[0] - a[0]))
@@ -44,6 +37,43 @@ def test_coverage_plan_reaches_the_threshold_in_time(task_id):
   floor = fam.floor_depth
   assert all(0.5 <= p[2] <= floor - 0.5 for p, _ in plan)
   assert expert.obstacle_distance(fam.statics, np.array([p for p, _ in plan])).min() >= 0.9
+
+
+def _grader_coverage(cfg, pts, nrm, plan, shift=None, turn=None) -> int:
+  """How many samples the grader's view test (grading.points_in_view) marks from the viewpoints
+  (each moved by shift[k] m and turned by turn[k] rad), level vehicle."""
+  covered = np.zeros(len(pts), bool)
+  for k, (p, yaw) in enumerate(plan):
+    y = math.radians(yaw) + (0.0 if turn is None else float(turn[k]))
+    q = np.asarray(p, np.float64) + (0.0 if shift is None else shift[k])
+    rot = jp.asarray(
+      [[math.cos(y), -math.sin(y), 0.0], [math.sin(y), math.cos(y), 0.0], [0, 0, 1.0]]
+    )
+    covered |= np.asarray(
+      grading.points_in_view(cfg, jp.asarray(pts), jp.asarray(nrm), jp.asarray(q), rot)
+    )
+  return int(covered.sum())
+
+
+@pytest.mark.parametrize("task_id", COVERAGE_TASKS)
+def test_coverage_plan_keeps_the_threshold_off_its_viewpoints(task_id):
+  """The viewpoints are pass-through waypoints (move_to settle=False: within 0.3 m, heading
+  within 10 deg): with every viewpoint moved by 0.3 m in a random direction and turned by up to
+  10 deg (8 seeded draws), the grader still sees its threshold. (The plans to the grader's exact
+  edges kept 0.63-0.79 of scan_ship_modern's samples under such draws.)"""
+  task = suite.get_task(task_id)
+  cfg = suite.grading_config(task)
+  pts, nrm = suite.coverage_samples(task)
+  init = suite.trial_init(task, 0)
+  plan = expert.plan_coverage(
+    task, np.asarray(init.vehicle_pos_ned), expert.COVER_TARGET, expert.VIEW_MARGIN
+  )
+  rng = np.random.default_rng(0)
+  for _ in range(8):
+    d = rng.normal(size=(len(plan), 3))
+    shift = 0.3 * d / np.linalg.norm(d, axis=1, keepdims=True)
+    turn = np.radians(rng.uniform(-10.0, 10.0, len(plan)))
+    assert _grader_coverage(cfg, pts, nrm, plan, shift, turn) >= cfg.needed_points(len(pts))
 
 
 def test_obstacle_distance_against_hand_computed_values():

@@ -34,7 +34,7 @@ OBJECTS = (
     "pipe",
     "z",
     (0.9, 6.1, FLOOR - 0.1255),
-    {"length": 0.25, "diameter": 0.035, "mass": 0.385},  # paper.toml [objects.pipe1]
+    {"length": 0.25, "diameter": 0.035, "mass": 1.048},  # paper.toml [objects.pipe1]
   ),
 )
 CLASSES = ("red target", "pipe0 (lying)", "pipe1 (standing)")
@@ -232,6 +232,9 @@ def test_grasp_lift_and_hold_through_the_primitives(grasps, env):
   assert r["lift"].ok, r["lift"]
   holding, _slip, lift = r["holds"][0]
   assert holding and lift >= 0.05
+  # The arm keeps its pose under the object's weight (lift() cancels the servos' sag: pipe1's
+  # 7.9 N sagged the pads 6.7 cm), so the object rises with the vehicle, up to its slip.
+  assert lift >= LIFT - 0.01, lift
   g = r["grader"]
   assert bool(g.success)
   assert float(g.max_lift) >= 0.05
