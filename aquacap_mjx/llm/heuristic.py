@@ -252,18 +252,22 @@ def _grasp_actions(obs: dict[str, Any], advice: list[str], time_left: float) -> 
         10.0,
       )
     )
+  # Once the open gripper is around the target, the cameras cannot see it (the wrist camera is
+  # inside its minimum range, the arm hides it from the front camera): the align's result says
+  # whether it is there, and neither its postconditions nor the grasp's preconditions ask for
+  # target.visible.
   acts += [
     _act(
       "align_gripper",
       "the open gripper is around the target, ready to close",
       [_chk("target.visible", "is_true"), _chk("target.range_m", "<=", APPROACH_RANGE_M + 0.3)],
-      [_chk("target.visible", "is_true"), _chk("gripper.holding", "is_false")],
+      [_chk("gripper.holding", "is_false")],
       120.0,
     ),
     _act(
       "grasp_target",
       "the gripper holds the target",
-      [_chk("target.visible", "is_true")],
+      [_chk("gripper.holding", "is_false")],
       [_chk("gripper.holding", "is_true")],
       30.0,
     ),

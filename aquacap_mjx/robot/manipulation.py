@@ -599,9 +599,22 @@ class ManipulationAPI:
 
     depth = GRASP_DEPTH if mode == "side" else TOP_GRASP_DEPTH
 
-    def goal_body() -> np.ndarray:
+    # The goal follows the estimate, but only a fitted one (with an axis: near-field geometry, or
+    # the privileged pose). Close in, the wrist camera is inside its minimum range and the arm
+    # hides the target from the front camera, so what remains is a coarse front position, biased
+    # by the fingers around the target (6 cm in pick_red_shallow 0): it keeps the last fit. A
+    # source that never fits (the VLM-only ablation: no axis) is followed as it is.
+    last = {"p": p, "fit": est.axis is not None}
+
+    def target_now() -> np.ndarray:
       e = self._estimate(name)
-      q = p if (not e.visible or e.position is None) else np.asarray(e.position, np.float64)
+      if e.visible and e.position is not None and (e.axis is not None or not last["fit"]):
+        last["p"] = np.asarray(e.position, np.float64)
+        last["fit"] = last["fit"] or e.axis is not None
+      return last["p"]
+
+    def goal_body() -> np.ndarray:
+      q = target_now()
       vp, vr = self._vehicle_pose()
       _, a = self._grasp_center()
       # GRASP_DEPTH past the centre along the approach axis: the object sits deeper in the pads.
@@ -613,8 +626,7 @@ class ManipulationAPI:
     if mode == "top":
       # Descend onto the target: the vehicle pose that puts the (measured) grasp centre there.
       gc, _ = self._grasp_center()
-      e = self._estimate(name)
-      q = p if (not e.visible or e.position is None) else np.asarray(e.position, np.float64)
+      q = target_now()
       _, vr = self._vehicle_pose()
       low = q + np.array([0.0, 0.0, -height]) - vr @ gc
       r = self._post_vehicle(
