@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Camera throughput: frames/s versus batch size, both cameras per frame (front RGB + wrist depth).
+"""Camera throughput: frames/s versus batch size, both cameras per frame (front RGB + wrist RGB-D).
 
 A batch of envs of one scene family (default: shallow, task pick_red_shallow) at its trial-0 state,
 each env's vehicle nudged to a different pose so the views differ; one jitted `render_batch` call
@@ -45,6 +45,12 @@ def main() -> int:
   p.add_argument("--batches", default="1,16,64,256")
   p.add_argument("--front", type=_res, default=(160, 120))
   p.add_argument("--wrist", type=_res, default=(192, 144), help="wrist depth WxH (the agent's)")
+  p.add_argument(
+    "--wrist-rgb",
+    choices=("default", "on", "off"),
+    default="default",
+    help="the wrist colour image (default: optics.toml [depth] rgb, the agent's)",
+  )
   p.add_argument("--reps", type=int, default=5)
   p.add_argument("--chunk", type=int, default=None, help="lax.map chunk size for big batches")
   p.add_argument("--budget-s", type=float, default=200.0, help="stop starting new sizes after this")
@@ -65,7 +71,9 @@ def main() -> int:
   r = Renderer(
     world,
     front=CameraSpec("front", *args.front, max_range=30.0),
-    wrist=wrist_spec(*args.wrist),
+    wrist=wrist_spec(
+      *args.wrist, rgb=None if args.wrist_rgb == "default" else args.wrist_rgb == "on"
+    ),
   )
   n_geoms = int(r.candidates.sum())
   adr = world.mj_model.jnt_qposadr[world.mj_model.body_jntadr[world.scene.vehicle_body]]
@@ -76,6 +84,7 @@ def main() -> int:
     "optics": r.optics.jerlov,
     "front": list(args.front),
     "wrist": list(args.wrist),
+    "wrist_rgb": r.wrist.spec.rgb,
     "candidate_geoms": n_geoms,
     "rays_per_frame": args.front[0] * args.front[1] + args.wrist[0] * args.wrist[1],
     "chunk": args.chunk,

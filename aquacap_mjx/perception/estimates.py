@@ -153,11 +153,12 @@ class Perception:
     front_pos = None
     if det.visible:
       front_pos = self._front_position(f, det, box)
-    # Wrist seed: the wrist RGB when there is one, else the front estimate projected, else the
-    # last accepted estimate (tracking).
+    # Wrist seed: the wrist RGB when there is one (not in water the front image finds too turbid:
+    # colour there is no identification), else the front estimate projected, else the last
+    # accepted estimate (tracking).
     seed_px, seed_ok = np.zeros(2), False
     wrist_rgb = _np(getattr(f, "wrist_rgb", None))
-    if self.mode == "geometric" and wrist_rgb is not None:
+    if self.mode == "geometric" and wrist_rgb is not None and det.reason != "too_turbid":
       wdet = segment.detect(
         wrist_rgb, spec.colour, size=spec.size, depth=_np(f.wrist_depth), intrinsics=k_w
       )

@@ -1,4 +1,4 @@
-"""The batched cameras of a World: the front RGB camera on the hull and the wrist depth camera.
+"""The batched cameras of a World: the front RGB camera on the hull and the wrist RGB-D camera.
 
 Owns Renderer (which geoms are seen, the per-camera rays, the jitted render of one env and its vmap
 over a batch) and Frames, the pytree every consumer reads (perception, grading, the `render` CLI).
@@ -16,9 +16,9 @@ VARIED_MODEL_FIELDS) are honoured when that model is passed.
 Frames (all camera poses in the OpenCV optical frame: x right, y down, z forward):
   rgb (H, W, 3) uint8 front camera; front_depth (H, W) f32 z-depth m, noise-free, 0 = no return;
   wrist_depth (Hw, Ww) f32 z-depth m with sensor noise and holes, 0 = invalid; wrist_rgb (Hw, Ww, 3)
-  uint8 or None; wrist_self (Hw, Ww) bool: pixels that see the robot itself (the gripper's fingers,
-  nearer than the depth range), the self-filter a robot computes from its own model and joint
-  state; front_seg, wrist_seg (H, W) int32 geom id, -1 = water (grading/debug only); K_front,
+  uint8 on the wrist depth's pixels (None with the wrist spec's rgb off); wrist_self (Hw, Ww)
+  bool: pixels that see the robot itself (the gripper's fingers, nearer than the depth range),
+  the self-filter a robot computes from its own model and joint state; front_seg, wrist_seg (H, W) int32 geom id, -1 = water (grading/debug only); K_front,
   K_wrist (3, 3); T_world_front, T_world_wrist (4, 4) camera -> world NED; T_body_wrist (4, 4)
   camera -> vehicle body FRD (arm kinematics through MuJoCo's forward kinematics).
 
@@ -48,21 +48,23 @@ from aquacap_mjx.render.camera import CameraSpec
 DEFAULT_FRONT = CameraSpec("front", 160, 120, min_range=0.0, max_range=30.0, rgb=True)
 _DEPTH = optics_lib.optics_data()["depth"]
 # The wrist depth camera the agent's observation uses (perception's near-field geometry is tuned and
-# tested at this resolution); range limits from the sensor's figures, optics.toml [depth].
+# tested at this resolution); range limits and the colour stream from the sensor's figures,
+# optics.toml [depth] (rgb: the D405 streams colour from its depth imager, on the depth's pixels).
 DEFAULT_WRIST = CameraSpec(
   "wrist",
   192,
   144,
   min_range=float(_DEPTH["min_range"]),
   max_range=float(_DEPTH["max_range"]),
-  rgb=False,
+  rgb=bool(_DEPTH["rgb"]),
   depth_noise=True,
 )
 
 
-def wrist_spec(width: int = 192, height: int = 144, *, rgb: bool = False) -> CameraSpec:
-  """DEFAULT_WRIST at another resolution (and with a colour image when rgb)."""
-  return dataclasses.replace(DEFAULT_WRIST, width=int(width), height=int(height), rgb=bool(rgb))
+def wrist_spec(width: int = 192, height: int = 144, *, rgb: bool | None = None) -> CameraSpec:
+  """DEFAULT_WRIST at another resolution; rgb: with a colour image (None: DEFAULT_WRIST's)."""
+  rgb = DEFAULT_WRIST.rgb if rgb is None else bool(rgb)
+  return dataclasses.replace(DEFAULT_WRIST, width=int(width), height=int(height), rgb=rgb)
 
 
 VISIBLE_GROUPS = (0, 1, 2)

@@ -54,34 +54,51 @@ def _at_range(task_id, range_m, **kw):
   return out
 
 
-_FRONT_LIMIT = pytest.mark.xfail(
-  strict=True,
-  reason="known gap: the lying pipe seen 15 deg from above is 2-3 px tall in the 160 x 120 front "
-  "camera 1.0-1.4 m away: the front identification gives too_small (0.7 m) / not_in_view (1.0 m), "
-  "so the wrist geometry gets no seed (measured session 3)",
-)
-CASES = [
-  pytest.param(t, r, marks=[_FRONT_LIMIT] if t == "pick_pipe0_shallow" and r > 0.6 else [])
-  for t in ("pick_redx_shallow", "pick_bluex_factory", "pick_pipe1_factory", "pick_pipe0_shallow")
-  for r in RANGES
-]
+TASKS = ("pick_redx_shallow", "pick_bluex_factory", "pick_pipe1_factory", "pick_pipe0_shallow")
 
 
-@pytest.mark.parametrize("task_id,range_m", CASES)
-def test_accuracy_by_range_in_clear_water(perceptions, task_id, range_m):
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("range_m", RANGES)
+@pytest.mark.parametrize("task_id", TASKS)
+def test_accuracy_by_range_in_clear_water(perceptions, task_id, range_m, seed):
   # The bounds at 0.3-1.0 m from the wrist camera: position < 2 cm, axis < 5 deg, scored
-  # against the sim's object pose.
-  f, w, task, p, a = _at_range(task_id, range_m, optics="clear")
-  obs, it = perceptions(task).target(f, key=(task_id, range_m))
+  # against the sim's object pose, over two noise seeds. The wrist camera's colour image (the D405
+  # streams colour from its depth imager) seeds the geometry where the front camera cannot: the
+  # lying pipe at 0.7 / 1.0 m, and pipe1 at 1.0 m with seed 1 (test below).
+  f, w, task, p, a = _at_range(task_id, range_m, optics="clear", seed=seed)
+  obs, it = perceptions(task).target(f, key=(task_id, range_m, seed))
   assert obs["quality"]["accepted"], obs["quality"]
   pos, ax = _errors(obs, p, a)
-  print(f"{task_id} {range_m} m: position {pos * 100:.2f} cm, axis {ax:.2f} deg")
+  print(f"{task_id} {range_m} m seed {seed}: position {pos * 100:.2f} cm, axis {ax:.2f} deg")
   assert pos < 0.02 and ax < 5.0, (pos, ax)
   # T_BO = T_BC T_CO agrees with the world pose through the vehicle's pose.
   t_wb = np.asarray(f.T_world_wrist, np.float64) @ np.linalg.inv(
     np.asarray(f.T_body_wrist, np.float64)
   )
   np.testing.assert_allclose(t_wb @ it["T_body_obj"], it["T_world_obj"], atol=1e-4)
+
+
+@pytest.mark.parametrize(
+  "task_id,range_m,seed,front_reason",
+  [("pick_pipe0_shallow", 1.0, 0, "not_in_view"), ("pick_pipe1_factory", 1.0, 1, "too_small")],
+)
+def test_the_wrist_colour_image_finds_what_the_front_camera_misses(
+  perceptions, task_id, range_m, seed, front_reason
+):
+  # The lying pipe 1.0 m from the wrist camera (about 1.37 m from the front one, seen from 15 deg
+  # above) is hidden from the front camera (under 3 front pixels by the ground-truth ids); pipe1 at
+  # 1.0 m is 36 front pixels, too few after the opening with this noise seed. The wrist RGB-D
+  # camera sees either over 100 pixels, and its colour blob seeds the near-field geometry.
+  f, w, task, p, a = _at_range(task_id, range_m, optics="clear", seed=seed)
+  target = w.scene.object_geoms[0]
+  assert np.sum(np.asarray(f.wrist_seg) == target) > 100
+  obs, it = perceptions(task).target(f, key=("wrist_seed", task_id))
+  assert not it["detection"].visible and it["detection"].reason == front_reason
+  if front_reason == "not_in_view":
+    assert np.sum(np.asarray(f.front_seg) == target) < 3
+  assert it["seed_px"] is not None and obs["quality"]["accepted"], obs["quality"]
+  pos, ax = _errors(obs, p, a)
+  assert pos < 0.02 and ax < 5.0, (pos, ax)
 
 
 @pytest.mark.parametrize("task_id", ["pick_redx_shallow", "pick_bluex_factory"])
@@ -98,6 +115,8 @@ def test_turbid_water_is_rejected(perceptions):
   # Jerlov 9C at the 0.3 m pre-grasp: the veil takes the target's colour, so no target and no
   # estimate, though it is in the image. The reason is the water: the front image's visibility
   # (segment.visibility, 1.8 m measured) is under perception.toml [turbidity] min_visibility_m.
+  # Under that verdict the wrist colour image is not used either (0.36 m away it finds the red
+  # target in 2 of 3 noise seeds, with a partial blob: colour at its limit).
   f, w, task, p, a = rendered.frames(
     "pick_redx_shallow", standoff=0.3, optics="turbid", wrist=WRIST
   )
