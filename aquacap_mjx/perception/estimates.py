@@ -160,7 +160,12 @@ class Perception:
     wrist_rgb = _np(getattr(f, "wrist_rgb", None))
     if self.mode == "geometric" and wrist_rgb is not None and det.reason != "too_turbid":
       wdet = segment.detect(
-        wrist_rgb, spec.colour, size=spec.size, depth=_np(f.wrist_depth), intrinsics=k_w
+        wrist_rgb,
+        spec.colour,
+        size=spec.size,
+        depth=_np(f.wrist_depth),
+        intrinsics=k_w,
+        turbidity=False,  # its reason is not used; the front image judges the water
       )
       if wdet.visible:
         seed_px, seed_ok = np.asarray(wdet.blob.centroid), True

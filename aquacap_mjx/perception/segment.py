@@ -231,6 +231,7 @@ def detect(
   depth: np.ndarray | None = None,
   intrinsics: np.ndarray | None = None,
   roi: tuple[int, int, int, int] | None = None,
+  turbidity: bool = True,
 ) -> Detection:
   """Finds the target of `colour` (and size (L, d), when given with depth) in one RGB image.
 
@@ -241,7 +242,9 @@ def detect(
   Among the remaining blobs the largest wins; its confidence drops with other candidates around.
   No blob: "too_turbid" when the image has almost no contrast or, with depth, the water's
   visibility (`visibility`) is under perception.toml [turbidity] min_visibility_m; else
-  "too_small" when pixels of the colour are there, "not_in_view" when none are.
+  "too_small" when pixels of the colour are there, "not_in_view" when none are. turbidity=False
+  skips the visibility fit (a short-range camera, e.g. the wrist's, whose empty pixels are not
+  open water: the fit would mean nothing and costs about 10 ms a frame).
   """
   cfg = vocab.segmentation_config()
   rgb = np.asarray(rgb)
@@ -282,7 +285,7 @@ def detect(
     if contrast < float(cfg["min_contrast"]):
       return Detection(False, "too_turbid", 0.0, candidates=0, contrast=contrast)
     # Nothing found: is the water hiding it? (Visibility needs the long-range front depth.)
-    vis = math.nan if depth is None else visibility(rgb, depth).range_m
+    vis = math.nan if depth is None or not turbidity else visibility(rgb, depth).range_m
     if vis < float(_turbidity_config()["min_visibility_m"]):
       return Detection(False, "too_turbid", 0.0, candidates=0, contrast=contrast, visibility_m=vis)
     # Pixels of the colour that form no blob large enough: something is there but too small.

@@ -168,3 +168,12 @@ def test_turbid_analytic_water_gives_too_turbid_clear_gives_not_in_view():
     rgb, depth = _analytic_frame(beta)
     det = segment.detect(rgb, "red", size=(0.15, 0.04), depth=depth, intrinsics=k)
     assert not det.visible and det.reason == reason, (beta, det.reason, det.visibility_m)
+
+
+def test_detect_without_the_turbidity_verdict_does_not_judge_the_water():
+  # The wrist camera's search (turbidity=False): no visibility fit, so the same turbid frame that
+  # gives too_turbid above reads as a plain miss.
+  k = synth.intrinsics(160, 120, 80.0)
+  rgb, depth = _analytic_frame(1.6)
+  det = segment.detect(rgb, "red", size=(0.15, 0.04), depth=depth, intrinsics=k, turbidity=False)
+  assert not det.visible and det.reason == "not_in_view" and np.isnan(det.visibility_m)
