@@ -48,9 +48,10 @@ def register() -> None:
   trial.register_method("test-look", _test_look_factory)
 
 
-# Short trial clock: the tests check bookkeeping, not the tasks' outcomes.
+# Short trial clock: the tests check bookkeeping, not the tasks' outcomes. The paper suite, so any
+# task can be named (the test methods return long before any time limit).
 DEFAULTS = {
-  "suite": "smoke",
+  "suite": "paper",
   "method": "test-step",
   "settle_s": 0.2,
   "after_s": 0.2,

@@ -24,15 +24,11 @@ SEED_LIMITS = {
 }
 # The smoke suite's own limits (its documented choice, [suites.smoke.time_limit_s]).
 SMOKE_LIMITS = {
-  "goto_charge_station": 120.0,
+  "goto_water_tower": 120.0,
   "inspect_pipe_sea": 120.0,
-  "scan_ship_ancient": 120.0,
-  "scan_ship_modern": 120.0,
-  "pick_red_shallow": 180.0,
-  "pick_pipe1_factory": 180.0,
-  "pick_bluex_factory": 180.0,
-  "transfer_red_shallow": 240.0,
   "follow_boat": 120.0,
+  "pick_bluex_shallow": 180.0,
+  "transfer_red_shallow": 240.0,
 }
 
 
@@ -57,25 +53,23 @@ def test_smoke_suite_has_its_own_shorter_limits_and_same_trials():
     assert paper.time_limit_s == _seed_limit(t.id)  # the registry is the paper's
     assert suite.trial_seed(t, 0) == suite.trial_seed(paper, 0)  # same trial 0
     assert suite.grading_config(t).time_limit_s == t.time_limit_s  # the grader takes the limit
-  # every task family and every scene family
+  # every task family, in two scene families
   assert {t.family for t in tasks} == {t.family for t in suite.suite("paper")}
-  assert {t.scene for t in tasks} == {t.scene for t in suite.suite("paper")}
+  assert {t.scene for t in tasks} == {"sea", "shallow"}
 
 
 def test_families_with_most_sim_time_first():
   fams = runner.schedule(runner.plan_trials(runner.EvalOptions(suite="smoke")))
-  # shallow 180 + 240 s, factory 2 x 180 s, sea 2 x 120 s, then the single 120 s trials in suite
-  # order (pool, ancient_wreck, modern_wreck)
-  assert [f for f, _ in fams] == [
-    "shallow",
-    "factory",
-    "sea",
-    "pool",
-    "ancient_wreck",
-    "modern_wreck",
-  ]
+  # shallow 240 + 180 s before sea 3 x 120 s; within a family the longest trial first
+  assert [f for f, _ in fams] == ["shallow", "sea"]
   shallow = dict(fams)["shallow"]
-  assert [t.id for t, _ in shallow] == ["transfer_red_shallow", "pick_red_shallow"]
+  assert [t.id for t, _ in shallow] == ["transfer_red_shallow", "pick_bluex_shallow"]
+  # Equal totals keep the suite's order: ancient and modern wreck 270 s each, then pool 180 s.
+  opts = runner.EvalOptions(
+    suite="paper", tasks=("goto_charge_station", "scan_ship_ancient", "scan_ship_modern"), trials=1
+  )
+  fams = runner.schedule(runner.plan_trials(opts))
+  assert [f for f, _ in fams] == ["ancient_wreck", "modern_wreck", "pool"]
 
 
 def _families(n: int) -> list[tuple[str, list[int]]]:

@@ -175,10 +175,15 @@ def test_every_task_has_a_grading_config():
   )  # seed IV-A
 
 
-def test_smoke_suite_covers_every_family_and_scene():
+def test_smoke_suite_covers_every_task_family_in_two_scenes():
   smoke = suite.suite("smoke")
   assert {t.family for t in smoke} == set(suite.TASK_FAMILIES)
-  assert {t.scene for t in smoke} == set(scene.FAMILIES)
+  # Two scene families (each compiles its own tick, renderer and perception: on 2 cores the
+  # compiles set the smoke run's floor), one with a same-category distractor of another colour.
+  assert {t.scene for t in smoke} == {"sea", "shallow"} and {"sea", "shallow"} <= set(
+    scene.FAMILIES
+  )
+  assert any(t.id.startswith(("pick_redx", "pick_bluex")) for t in smoke)
   assert all(t.trials == 1 for t in smoke)
   for t in smoke:
     # The smoke suite's own shorter limits (paper.toml [suites.smoke.time_limit_s]; their values
