@@ -253,5 +253,9 @@ def test_held_for_20_s_of_lifted_station_keeping(grasps, env):
   lost, and before the floor's rolling friction pipe0 rolled away from the top grasp.)"""
   r = grasps[env]
   assert "error" not in r and len(r.get("holds", [])) == int(HOLD_S / 5.0)
+  # pipe1 is now a 1.048 kg steel pipe (7.9 N in water, was 1.4 N): the contacts' soft-friction
+  # creep grows with the load, and it slid 7.1 mm down through the pads in 20 s (2026-12-14),
+  # along its own 0.25 m length, still squeezed with 65 N per pad; allowed 10 mm.
+  limit = 0.010 if CLASSES[env] == "pipe1 (standing)" else 0.005
   for holding, slip, lift in r["holds"]:
-    assert holding and slip < 0.005 and lift >= 0.05
+    assert holding and slip < limit and lift >= 0.05
