@@ -159,20 +159,6 @@ def landmark_limits(key: str) -> tuple[float | None, bool]:
   return (None if ext is None else float(ext)), bool(t.get("moving", False))
 
 
-def _colour_mask(bal, colour: str, sat_min: int | None) -> np.ndarray:
-  """segment.colour_mask, with the colour's saturation floor lowered to sat_min when given."""
-  if sat_min is None:
-    return segment.colour_mask(bal, colour)
-  c = vocab.colour_range(colour)
-  hsv = cv2.cvtColor(np.ascontiguousarray(bal, np.uint8), cv2.COLOR_RGB2HSV)
-  m = np.zeros(hsv.shape[:2], bool)
-  for lo, hi in c.hue:
-    lower = np.array([lo, min(sat_min, c.sat_min), c.val_min], np.uint8)
-    upper = np.array([hi, c.sat_max, c.val_max], np.uint8)
-    m |= cv2.inRange(hsv, lower, upper) > 0
-  return m
-
-
 def landmark_trace_cell(key: str) -> float | None:
   """perception.toml `trace_cell_m` of a landmark (a pipe: its seen surface reported as a trace of
   cells for following it), or None."""
@@ -239,7 +225,7 @@ def detect_points(
   zimg: world_depth of the frame (computed here when None and a depth band applies)."""
   depth = np.asarray(depth)
   colours = landmark_colours(lm.key, lm.colour)
-  mask = _colour_mask(bal, colours[0], lm.sat_min)
+  mask = segment.colour_mask(bal, colours[0], lm.sat_min)
   for c in colours[1:]:
     mask |= segment.colour_mask(bal, c)
   unsaturated = vocab.colours()[lm.colour].sat_min <= 0

@@ -156,13 +156,16 @@ def visibility(rgb: np.ndarray, depth: np.ndarray) -> Visibility:
   return Visibility(float(rng), noise, thr, tuple(bins))
 
 
-def colour_mask(rgb_balanced: np.ndarray, colour: str) -> np.ndarray:
-  """(H, W) bool: pixels of a white-balanced RGB image inside the colour's HSV range."""
+def colour_mask(rgb_balanced: np.ndarray, colour: str, sat_min: int | None = None) -> np.ndarray:
+  """(H, W) bool: pixels of a white-balanced RGB image inside the colour's HSV range. sat_min: a
+  lower saturation floor than the colour's own (a landmark's in a scene whose water fades it,
+  perception.toml sat_min_by_scene); never raises the colour's floor."""
   c = vocab.colour_range(colour)
+  s_lo = c.sat_min if sat_min is None else min(sat_min, c.sat_min)
   hsv = cv2.cvtColor(np.ascontiguousarray(rgb_balanced, np.uint8), cv2.COLOR_RGB2HSV)
   m = np.zeros(hsv.shape[:2], bool)
   for lo, hi in c.hue:
-    lower = np.array([lo, c.sat_min, c.val_min], np.uint8)
+    lower = np.array([lo, s_lo, c.val_min], np.uint8)
     upper = np.array([hi, c.sat_max, c.val_max], np.uint8)
     m |= cv2.inRange(hsv, lower, upper) > 0
   return m

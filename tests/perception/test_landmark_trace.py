@@ -6,7 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from aquacap_mjx.perception import landmarks, vocab
+from aquacap_mjx.perception import landmarks, segment, vocab
 
 
 def test_trace_is_cells_with_their_mean_position_and_top_nearest_first():
@@ -54,7 +54,7 @@ def test_a_landmark_has_a_lower_saturation_floor_only_in_its_scene():
   assert (sea.colour, sea.sat_min) == ("yellow", 45)
   assert (pool.colour, pool.sat_min) == ("orange", None)
   faded = _balanced(30, 60, 120)  # yellow hue, S 60: under yellow's own floor (90)
-  assert not landmarks._colour_mask(faded, "yellow", None).any()
-  assert landmarks._colour_mask(faded, "yellow", sea.sat_min).all()
-  assert not landmarks._colour_mask(_balanced(30, 35, 120), "yellow", sea.sat_min).any()
-  assert not landmarks._colour_mask(_balanced(60, 60, 120), "yellow", sea.sat_min).any()  # green
+  assert not segment.colour_mask(faded, "yellow", None).any()
+  assert segment.colour_mask(faded, "yellow", sea.sat_min).all()
+  assert not segment.colour_mask(_balanced(30, 35, 120), "yellow", sea.sat_min).any()
+  assert not segment.colour_mask(_balanced(60, 60, 120), "yellow", sea.sat_min).any()  # green
