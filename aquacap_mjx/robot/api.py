@@ -259,6 +259,49 @@ ORBIT_CELL_M = 1.0
 ORBIT_TOP_PERCENTILE = 30.0
 
 
+class _CellMap:
+  """A structure mapped from its perception trace: the (north, east, top depth) points seen,
+  averaged per square horizontal cell of `size` m (orbit_target's hull, inspect_pipe's pipe).
+  Iterates over the cell keys in the order they were first seen."""
+
+  def __init__(self, size: float):
+    self.size = size
+    self._sum: dict[tuple[int, int], np.ndarray] = {}
+    self._count: dict[tuple[int, int], int] = {}
+
+  def key(self, p) -> tuple[int, int]:
+    return (int(math.floor(p[0] / self.size)), int(math.floor(p[1] / self.size)))
+
+  def add(self, p) -> tuple[int, int]:
+    """Adds one point; returns its cell."""
+    p = np.asarray(p, dtype=np.float64)
+    k = self.key(p)
+    self._sum[k] = self._sum[k] + p if k in self._sum else p.copy()
+    self._count[k] = self._count.get(k, 0) + 1
+    return k
+
+  def centre(self, k: tuple[int, int]) -> np.ndarray:
+    return self._sum[k] / self._count[k]
+
+  def centres(self) -> np.ndarray:
+    """(n_cells, 3) the cells' mean points."""
+    return np.array([self.centre(k) for k in self._sum])
+
+  def __len__(self) -> int:
+    return len(self._sum)
+
+  def __iter__(self):
+    return iter(self._sum)
+
+  def __contains__(self, k) -> bool:
+    return k in self._sum
+
+
+def _inside_depth(lim: Any, z: float) -> float:
+  """z (NED depth, m) brought 5 cm inside the depth limits `lim` (min_depth, max_depth)."""
+  return min(max(z, lim.min_depth + 0.05), lim.max_depth - 0.05)
+
+
 class RobotAPI(ManipulationAPI):
   """The primitives of one env. Generated programs receive this object's methods by name."""
 
@@ -544,7 +587,7 @@ class RobotAPI(ManipulationAPI):
       if a is not None and abs(float(a) - altitude) > 0.3:
         v = self._vehicle()
         lim = self.limits
-        z = min(max(float(v[2]) + float(a) - altitude, lim.min_depth + 0.05), lim.max_depth - 0.05)
+        z = _inside_depth(lim, float(v[2]) + float(a) - altitude)
         self.move_to(
           float(v[0]), float(v[1]), z, yaw0, speed, timeout=min(max(left(), 0.1), 60.0),
           tolerance=0.2,
@@ -674,7 +717,7 @@ class RobotAPI(ManipulationAPI):
       dist_h = float(np.hypot(*d))
       u = d / dist_h if dist_h > 1e-6 else np.array([math.cos(self._yaw()), math.sin(self._yaw())])
       gz = float(depth) if depth is not None else float(p[2]) - height
-      gz = min(max(gz, lim.min_depth + 0.05), lim.max_depth - 0.05)
+      gz = _inside_depth(lim, gz)
       goal = np.array([*(p[:2] - standoff * u), gz])
       data = {"goal": _r3(goal), "target_position": _r3(p)}
       to_goal = goal - v[:3]
@@ -752,7 +795,7 @@ class RobotAPI(ManipulationAPI):
     turned, swept, steps, lost_turns = 0.0, 0.0, 0, 0
     prev_yaw = math.degrees(self._yaw())
     prev_az: float | None = None
-    cells: dict[tuple[int, int], list] = {}  # 1 m grid key -> [sum of (n, e, top), count]
+    cells = _CellMap(ORBIT_CELL_M)
     while True:
       left = timeout - (self._b.sim_time(self._env) - t0)
       data = {
@@ -767,12 +810,9 @@ class RobotAPI(ManipulationAPI):
       lm = (obs.get("landmarks") or {}).get(name) or {}
       seen = lm.get("seen") if lm.get("visible") else None
       for p in (seen or {}).get("trace") or []:
-        k = (int(math.floor(p[0] / ORBIT_CELL_M)), int(math.floor(p[1] / ORBIT_CELL_M)))
-        c = cells.setdefault(k, [np.zeros(3), 0])
-        c[0] = c[0] + np.asarray(p, dtype=np.float64)
-        c[1] += 1
+        cells.add(p)
       v, yaw = self._vehicle(), math.degrees(self._yaw())
-      mapped = np.array([c[0] / c[1] for c in cells.values()]) if cells else None
+      mapped = cells.centres() if cells else None
       centre = mapped[:, :2].mean(axis=0) if mapped is not None else lm.get("position")
       if centre is not None:  # the angle swept about the structure
         az = math.degrees(math.atan2(v[1] - centre[1], v[0] - centre[0]))
@@ -808,7 +848,7 @@ class RobotAPI(ManipulationAPI):
         alt = (obs.get("vehicle") or {}).get("altitude_m")
         if alt is not None:  # not into the floor
           z = min(z, float(v[2]) + float(alt) - min_altitude)
-        z = min(max(z, lim.min_depth + 0.05), lim.max_depth - 0.05)
+        z = _inside_depth(lim, z)
         try:
           self._check_position(float(xy[0]), float(xy[1]), z)
         except RobotAPIError as err:
@@ -868,21 +908,14 @@ class RobotAPI(ManipulationAPI):
     t0 = self._b.sim_time(self._env)
     args = {"name": name, "height": height, "view_m": view_m, "range_m": range_m}
     lim = self.limits
-    cell = PIPE_CELL_M
-    cells: dict[tuple[int, int], list] = {}  # key -> [sum (3,), count]
+    cells = _CellMap(PIPE_CELL_M)
+    centre = cells.centre
     inspected: set[tuple[int, int]] = set()
     tries: dict[tuple[int, int], int] = {}
     blocked: set[tuple[tuple[int, int], int]] = set()
     probed: set[tuple[tuple[int, int], bool]] = set()  # (cell, which way out) looked past
     probes: list[tuple[np.ndarray, float]] = []
     steps = 0
-
-    def key(p) -> tuple[int, int]:
-      return (int(math.floor(p[0] / cell)), int(math.floor(p[1] / cell)))
-
-    def centre(k) -> np.ndarray:
-      s, n = cells[k]
-      return s / n
 
     def axis(k) -> np.ndarray | None:
       """Unit horizontal direction of the pipe at cell k (PCA of the mapped cells near it)."""
@@ -915,13 +948,7 @@ class RobotAPI(ManipulationAPI):
         p = np.asarray(p, dtype=np.float64)
         if level is not None and abs(float(p[2]) - level) > PIPE_LEVEL_M:
           continue  # not the pipe lying on the floor (something else of its colour)
-        k = key(p)
-        if k in cells:
-          cells[k][0] = cells[k][0] + p
-          cells[k][1] += 1
-        else:
-          cells[k] = [p.copy(), 1]
-        now.append(k)
+        now.append(cells.add(p))
       for k in now:  # inspected: in range, seen from above, nearly along the pipe, in the cone
         if k in inspected:
           continue
@@ -993,7 +1020,7 @@ class RobotAPI(ManipulationAPI):
       if best is None:
         at, yaw_p = probes.pop(0)
         at = at.copy()
-        at[2] = min(max(at[2], lim.min_depth + 0.05), lim.max_depth - 0.05)
+        at[2] = _inside_depth(lim, at[2])
         try:
           self._check_position(float(at[0]), float(at[1]), float(at[2]))
         except RobotAPIError:
@@ -1007,7 +1034,7 @@ class RobotAPI(ManipulationAPI):
         steps += 1
         continue
       _, k, sgn, vp, look = best
-      vp[2] = min(max(vp[2], lim.min_depth + 0.05), lim.max_depth - 0.05)
+      vp[2] = _inside_depth(lim, vp[2])
       to = vp - v[:3]
       dist = float(np.linalg.norm(to))
       last = dist <= step_m
