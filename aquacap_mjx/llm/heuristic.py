@@ -511,16 +511,14 @@ def _program(action: dict[str, Any], obs: dict[str, Any], sigs, cons, instructio
   elif name == "survey_pipe":
     # Along the whole pipe from above, looking along it (a view across it misses the far flank);
     # without that primitive, round it (both sides), camera ~2.2 m across and ~1 m above the crown.
-    if w.call(
+    if not w.call(
       "inspect_pipe",
       name=tname,
       height=float(cons.get("height", PIPE_VIEW_HEIGHT_M)),
       view_m=float(cons.get("view_m", PIPE_VIEW_M)),
       speed=float(cons.get("speed", PIPE_SPEED)),
       timeout=budget,
-    ):
-      pass
-    elif not w.call(
+    ) and not w.call(
       "orbit_target",
       name=tname,
       standoff=float(cons.get("standoff", INSPECT_STANDOFF_M)),
