@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import tomllib
 from typing import Any
 
 import cv2
@@ -26,7 +25,6 @@ import jax.numpy as jp
 import numpy as np
 
 from aquacap_mjx.perception import vocab
-from aquacap_mjx.sim import params
 
 _MIN_RAW_PX = (
   3  # colour pixels (before the opening) that make a target "too small" rather than absent
@@ -59,14 +57,6 @@ def rms_contrast(rgb: np.ndarray) -> float:
 
 def _turbidity_config() -> dict[str, Any]:
   return vocab.data()["turbidity"]
-
-
-@functools.cache
-def _camera_gamma() -> float:
-  """The cameras' 8-bit encoding, value = 255 I^(1 / gamma) (models/params/optics.toml [lighting]
-  gamma): a calibrated camera's response curve, which perception assumes as known."""
-  with (params.PARAMS_DIR / "optics.toml").open("rb") as f:
-    return float(tomllib.load(f)["lighting"]["gamma"])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,7 +103,7 @@ def visibility(rgb: np.ndarray, depth: np.ndarray) -> Visibility:
   if share < min_share or 1.0 - share < min_share:
     return Visibility(math.nan)
   lin = (cv2.medianBlur(np.ascontiguousarray(rgb, np.uint8), 3).astype(np.float64) / 255.0) ** (
-    _camera_gamma()
+    vocab.camera_gamma()
   )
   lin = lin.reshape(-1, 3)
   v, u = np.mgrid[0:h, 0:w]

@@ -237,11 +237,23 @@ def spec_for_task(task: Any) -> TargetSpec:
   )
 
 
+@functools.cache
+def _sensor_data() -> dict[str, Any]:
+  """models/params/optics.toml, for the camera facts perception assumes as known (calibration)."""
+  with (params.PARAMS_DIR / "optics.toml").open("rb") as f:
+    return tomllib.load(f)
+
+
 def depth_sensor_sigma_per_m2() -> float:
   """The wrist depth sensor's noise coefficient (sigma_z = a z^2), models/params/optics.toml
   [depth] sigma_per_range2: the sensor's datasheet figure, which perception assumes as known."""
-  with (params.PARAMS_DIR / "optics.toml").open("rb") as f:
-    return float(tomllib.load(f)["depth"]["sigma_per_range2"])
+  return float(_sensor_data()["depth"]["sigma_per_range2"])
+
+
+def camera_gamma() -> float:
+  """The cameras' 8-bit encoding, value = 255 I^(1 / gamma) (models/params/optics.toml [lighting]
+  gamma): a calibrated camera's response curve, which perception assumes as known."""
+  return float(_sensor_data()["lighting"]["gamma"])
 
 
 def nearfield_config() -> Mapping[str, Any]:

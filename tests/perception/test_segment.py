@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from aquacap_mjx.perception import segment
+from aquacap_mjx.perception import segment, vocab
 from aquacap_mjx.sim import scene
 from tests.perception import synth
 
@@ -135,7 +135,7 @@ def _analytic_frame(beta, sigma=0.004, seed=0, h=120, w=160):
   t = np.exp(-beta * depth)[..., None]
   lin = np.where(depth[..., None] > 0, _J * t + _B * (1 - t), _B)
   lin = lin + sigma * rng.standard_normal(lin.shape)
-  g = segment._camera_gamma()
+  g = vocab.camera_gamma()
   rgb = np.round(255 * np.clip(lin, 0, 1) ** (1 / g)).astype(np.uint8)
   return rgb, depth
 
