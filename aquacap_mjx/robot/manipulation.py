@@ -200,10 +200,14 @@ class ManipulationAPI:
     p, a = k.grasp_frame(d, q)
     return np.asarray(p, np.float64), np.asarray(a, np.float64)
 
+  def _arm_q(self) -> np.ndarray:
+    """The arm's joint angles now (rad)."""
+    return np.asarray(self._b.state(self._env)["arm_q"], np.float64)
+
   def _arm_setpoint(self) -> np.ndarray:
     sp = getattr(self._b, "setpoints", None)
     if sp is None:
-      return np.asarray(self._b.state(self._env)["arm_q"], np.float64)
+      return self._arm_q()
     return np.asarray(sp.arm_q[self._env], np.float64)
 
   def _estimate(self, name: str):
@@ -720,11 +724,11 @@ class ManipulationAPI:
     k = self._mk()
     lo, hi = np.asarray(k.arm.lower), np.asarray(k.arm.upper)
     want = self._arm_setpoint()
-    q0 = np.asarray(self._b.state(self._env)["arm_q"], np.float64)
+    q0 = self._arm_q()
     sag = float(np.max(np.abs(want - q0)))
     cmd = want.copy()
     for _ in range(SAG_STEPS):
-      q = np.asarray(self._b.state(self._env)["arm_q"], np.float64)
+      q = self._arm_q()
       err = want - q
       if float(np.max(np.abs(err))) <= SAG_TOLERANCE or end - self._now() <= SAG_SETTLE:
         break
