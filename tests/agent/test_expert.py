@@ -15,15 +15,20 @@ from aquacap_mjx.tasks import grading, suite
 COVERAGE_TASKS = ("inspect_pipe_pool", "inspect_pipe_sea", "scan_ship_ancient", "scan_ship_modern")
 
 
-@pytest.mark.parametrize("task_id", COVERAGE_TASKS)
-def test_coverage_plan_reaches_the_threshold_in_time(task_id):
+def _expert_plan(task_id: str):
+  """(task, grading config, samples, normals, trial 0's start, the expert's coverage plan)."""
   task = suite.get_task(task_id)
-  cfg = suite.grading_config(task)
-  pts, nrm = suite.coverage_samples(task)
   init = suite.trial_init(task, 0)
+  pts, nrm = suite.coverage_samples(task)
   plan = expert.plan_coverage(
     task, np.asarray(init.vehicle_pos_ned), expert.COVER_TARGET, expert.VIEW_MARGIN
   )
+  return task, suite.grading_config(task), pts, nrm, init, plan
+
+
+@pytest.mark.parametrize("task_id", COVERAGE_TASKS)
+def test_coverage_plan_reaches_the_threshold_in_time(task_id):
+  task, cfg, pts, nrm, init, plan = _expert_plan(task_id)
   # The grader's own view test (grading.points_in_view, JAX) at the viewpoints, level vehicle.
   assert _grader_coverage(cfg, pts, nrm, plan) >= cfg.needed_points(len(pts))
   # Flown at 0.5 m/s, the path fits the time limit with room for turns.
@@ -61,13 +66,7 @@ def test_coverage_plan_keeps_the_threshold_off_its_viewpoints(task_id):
   within 10 deg): with every viewpoint moved by 0.3 m in a random direction and turned by up to
   10 deg (8 seeded draws), the grader still sees its threshold. (The plans to the grader's exact
   edges kept 0.63-0.79 of scan_ship_modern's samples under such draws.)"""
-  task = suite.get_task(task_id)
-  cfg = suite.grading_config(task)
-  pts, nrm = suite.coverage_samples(task)
-  init = suite.trial_init(task, 0)
-  plan = expert.plan_coverage(
-    task, np.asarray(init.vehicle_pos_ned), expert.COVER_TARGET, expert.VIEW_MARGIN
-  )
+  _, cfg, pts, nrm, _, plan = _expert_plan(task_id)
   rng = np.random.default_rng(0)
   for _ in range(8):
     d = rng.normal(size=(len(plan), 3))
