@@ -315,11 +315,17 @@ class Perception:
 
   # -- landmarks -------------------------------------------------------------------------------------
   def landmarks(
-    self, f, *, vehicle: np.ndarray | None = None, time_s: float | None = None, key: Any = 0
+    self,
+    f,
+    *,
+    vehicle: np.ndarray | None = None,
+    time_s: float | None = None,
+    key: Any = 0,
+    zimg: np.ndarray | None = None,
   ) -> dict[str, dict[str, Any]]:
     """The observation's "landmarks" field (perception/landmarks.py: size-gated detections in the
     front image, ranged by the front depth or the known size; with time_s, static landmarks fused
-    over time per tracking slot `key`)."""
+    over time per tracking slot `key`). zimg: the frame's landmarks.world_depth, when known."""
     return landmarks_lib.observe(
       f,
       self.landmark_specs,
@@ -328,6 +334,7 @@ class Perception:
       time_s=time_s,
       key=key,
       tracker=self._landmark_filter,
+      zimg=zimg,
     )
 
 
@@ -454,9 +461,12 @@ class PerceptionEstimates:
       }
     else:
       target = None
-    lms = (
-      self.perception.landmarks(f, vehicle=v, time_s=t, key=env) if cams["front"] == "ok" else {}
-    )
+    front_ok = cams["front"] == "ok"
+    # The front depth's world z, once per frame: the landmarks' floor test and depth bands, and
+    # the vehicle's altitude below.
+    k_f, t_wf = np.asarray(f.K_front, np.float64), np.asarray(f.T_world_front, np.float64)
+    zimg = landmarks_lib.world_depth(np.asarray(f.front_depth), k_f, t_wf) if front_ok else None
+    lms = self.perception.landmarks(f, vehicle=v, time_s=t, key=env, zimg=zimg) if front_ok else {}
     if target is not None:
       pass
     elif self.spec.landmark is not None:
@@ -486,9 +496,7 @@ class PerceptionEstimates:
     )
     # Height of the front camera above the floor it sees (perception/landmarks.py altitude).
     obs["vehicle"]["altitude_m"] = (
-      landmarks_lib.altitude(f.front_depth, np.asarray(f.K_front), np.asarray(f.T_world_front))
-      if cams["front"] == "ok"
-      else None
+      landmarks_lib.altitude(f.front_depth, k_f, t_wf, zimg=zimg) if front_ok else None
     )
     with self._lock:
       self._last[env] = (t, obs)

@@ -106,10 +106,11 @@ def floor_depth(zimg: np.ndarray) -> float | None:
   return float(np.median(np.sort(zs)[-max(10, len(zs) // 5) :]))
 
 
-def altitude(depth, k, t_wf) -> float | None:
+def altitude(depth, k, t_wf, zimg=None) -> float | None:
   """Height (m) of the front camera above the floor seen in its depth image (floor_depth), or None
-  when too little of the floor is in view: what a pipe search flies low with."""
-  zimg = world_depth(depth, k, t_wf)
+  when too little of the floor is in view: what a pipe search flies low with. zimg: world_depth of
+  the frame (computed here when None)."""
+  zimg = world_depth(depth, k, t_wf) if zimg is None else zimg
   floor = floor_depth(zimg)
   if floor is None:
     return None
@@ -396,10 +397,12 @@ def observe(
   time_s: float | None = None,
   key: Any = 0,
   tracker: LandmarkFilter | None = None,
+  zimg: np.ndarray | None = None,
 ) -> dict[str, dict[str, Any]]:
   """The observation's "landmarks" field for one env's Frames: per landmark visible, range_m,
   bearing_deg, position (fused when a tracker and the sim time are given), and for a tracked
-  static landmark "tracked" and "seen_s_ago". range_bearing(p, vehicle, T_world_front)."""
+  static landmark "tracked" and "seen_s_ago". range_bearing(p, vehicle, T_world_front). zimg:
+  world_depth of the frame (computed here when None)."""
   if not specs:
     return {}
   rgb = np.asarray(f.rgb)
@@ -407,7 +410,8 @@ def observe(
   k = np.asarray(f.K_front, np.float64)
   t_wf = np.asarray(f.T_world_front, np.float64)
   bal = segment.white_balance(rgb)
-  zimg = world_depth(depth, k, t_wf)  # once per frame: the floor test and the depth bands
+  if zimg is None:  # once per frame: the floor test and the depth bands
+    zimg = world_depth(depth, k, t_wf)
   above = above_floor(depth, k, t_wf, zimg=zimg)
   out = {}
   cam = t_wf[:3, 3]
