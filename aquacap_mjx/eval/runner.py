@@ -94,8 +94,9 @@ class EvalOptions:
   jobs: int = 1
 
 
-def plan_trials(opts: EvalOptions) -> list[tuple[suite_lib.TaskSpec, int]]:
-  """The run's (task, trial index) pairs in suite order (task order of the suite, then index)."""
+def select_trials(opts: EvalOptions) -> list[tuple[suite_lib.TaskSpec, int]]:
+  """The whole run's (task, trial index) pairs in suite order (task order of the suite, then
+  index), before any --part split."""
   if opts.suite not in suite_lib.SUITES:
     raise EvalError(f"unknown suite {opts.suite!r}; known: {', '.join(suite_lib.SUITES)}")
   tasks = list(suite_lib.suite(opts.suite))
@@ -121,13 +122,21 @@ def plan_trials(opts: EvalOptions) -> list[tuple[suite_lib.TaskSpec, int]]:
         raise EvalError(f"--trials {opts.trials}: task {t.id} defines only {full} trials")
       n = opts.trials
     out.extend((t, i) for i in range(n))
+  if not out:
+    raise EvalError("no trials selected")
+  return out
+
+
+def plan_trials(opts: EvalOptions) -> list[tuple[suite_lib.TaskSpec, int]]:
+  """The (task, trial index) pairs this process runs: select_trials, then its --part slice."""
+  out = select_trials(opts)
   if opts.part is not None:
     i, n = opts.part
     if not 0 <= i < n:
       raise EvalError(f"--part {i}/{n}: need 0 <= I < N")
     out = out[i::n]
-  if not out:
-    raise EvalError("no trials selected")
+    if not out:
+      raise EvalError(f"--part {i}/{n} selects no trials (the run has fewer than {i + 1})")
   return out
 
 
@@ -135,10 +144,12 @@ def _file_sha256(path: Path) -> str:
   return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def run_config(opts: EvalOptions, planned: Sequence[tuple[Any, int]], models: Mapping[str, Any]):
-  """The config hashed into run.json: everything a trial's outcome depends on (not the batch)."""
+def run_config(opts: EvalOptions, models: Mapping[str, Any]):
+  """The config hashed into run.json: everything a trial's outcome depends on (not the batch).
+  Its tasks and trials_per_task are the whole run's (select_trials), so every --part of one run
+  carries the same config apart from `part` (what `aquacap compare --merge` checks)."""
   counts: dict[str, int] = {}
-  for t, _ in planned:
+  for t, _ in select_trials(opts):
     counts[t.id] = counts.get(t.id, 0) + 1
   return {
     "suite": opts.suite,
@@ -601,7 +612,7 @@ def run_eval(
   inner, models = make_client(opts, out_dir) if uses_llm else (None, {})
   # A method without an LLM gives the same trials under any --backend: not part of its config.
   config_opts = opts if uses_llm else dataclasses.replace(opts, backend="none")
-  config = run_config(config_opts, planned, models)
+  config = run_config(config_opts, models)
   mesh = sharding.env_mesh() if shard else None
   if inner is not None and opts.backend == "openai":
     from aquacap_mjx.llm import cache

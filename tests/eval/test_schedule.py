@@ -124,3 +124,18 @@ def test_automatic_jobs_is_cpu_count_plus_one_at_most_the_families(monkeypatch):
 def test_negative_jobs_is_refused():
   with pytest.raises(runner.EvalError, match="--jobs"):
     runner.family_jobs(-1, 3)
+
+
+def test_parts_of_a_run_partition_its_trials_and_share_its_config():
+  # Parts of a run whose tasks fall in different parts (two tasks, one trial each): each part
+  # records the whole run's tasks and trial counts, so `aquacap compare --merge` can join them.
+  whole = runner.EvalOptions(suite="smoke", tasks=("goto_water_tower", "inspect_pipe_sea"))
+  parts = [runner.dataclasses.replace(whole, part=(i, 2)) for i in range(2)]
+  got = [[(t.id, i) for t, i in runner.plan_trials(p)] for p in parts]
+  assert got == [[("goto_water_tower", 0)], [("inspect_pipe_sea", 0)]]
+  configs = [runner.run_config(p, {}) for p in parts]
+  assert [c.pop("part") for c in configs] == [[0, 2], [1, 2]]
+  assert configs[0] == configs[1] == runner.run_config(whole, {})
+  assert configs[0]["trials_per_task"] == {"goto_water_tower": 1, "inspect_pipe_sea": 1}
+  with pytest.raises(runner.EvalError, match="selects no trials"):
+    runner.plan_trials(runner.dataclasses.replace(whole, part=(2, 3)))
