@@ -247,6 +247,11 @@ class Perception:
     if pos is not None:
       rng, brg = self._range_bearing(np.asarray(pos), vehicle, t_wf)
       out["range_m"], out["bearing_deg"] = round(rng, 3), round(brg, 2)
+    elif not visible and det.cue_px is not None:
+      # Too small to be the target from here: the bearing of its colour, a place to look closer.
+      ray = t_wf[:3, :3] @ np.linalg.solve(np.asarray(f.K_front, np.float64), [*det.cue_px, 1.0])
+      brg = _wrap_deg(math.degrees(math.atan2(ray[1], ray[0]) - self._heading(vehicle, t_wf)))
+      out["quality"]["cue_bearing_deg"] = round(brg, 2)
     internals["front_position"] = front_pos
     internals["seed_px"] = seed_px if seed_ok else None
     return out, internals
@@ -300,14 +305,17 @@ class Perception:
     self._landmark_filter.reset(key)
 
   @staticmethod
-  def _range_bearing(p, vehicle, t_wf) -> tuple[float, float]:
+  def _heading(vehicle, t_wf) -> float:
+    """Yaw (rad) bearings are relative to: the vehicle's, else the front camera's."""
     if vehicle is not None:
-      origin = np.asarray(vehicle[:3], np.float64)
-      yaw = _yaw_of_quat(vehicle[3:7])
-    else:
-      origin = t_wf[:3, 3]
-      fwd = t_wf[:3, 2]
-      yaw = math.atan2(fwd[1], fwd[0])
+      return _yaw_of_quat(vehicle[3:7])
+    fwd = t_wf[:3, 2]
+    return math.atan2(fwd[1], fwd[0])
+
+  @staticmethod
+  def _range_bearing(p, vehicle, t_wf) -> tuple[float, float]:
+    origin = np.asarray(vehicle[:3], np.float64) if vehicle is not None else t_wf[:3, 3]
+    yaw = Perception._heading(vehicle, t_wf)
     d = p - origin
     rng = float(np.linalg.norm(d))
     brg = _wrap_deg(math.degrees(math.atan2(d[1], d[0]) - yaw))

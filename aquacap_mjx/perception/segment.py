@@ -190,6 +190,9 @@ class Detection:
   candidates: int = 0
   contrast: float = 0.0
   visibility_m: float = math.nan  # the water's visibility range (`visibility`), when computed
+  # "too_small": (u, v) centroid of the largest clump of the colour (too small to be the target
+  # at this range, a cue of where to look closer); None otherwise.
+  cue_px: tuple[float, float] | None = None
 
   def to_json(self) -> dict[str, Any]:
     b = self.blob
@@ -264,10 +267,12 @@ def detect(
     keep = np.zeros_like(mask)
     keep[max(0, y) : y + h, max(0, x) : x + w] = True
     mask &= keep
-  raw_px = 0  # the largest 8-connected clump of the colour before the opening
+  raw_px, raw_cue = 0, None  # the largest 8-connected clump of the colour before the opening
   if mask.any():
-    _, _, raw_stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
-    raw_px = int(raw_stats[1:, cv2.CC_STAT_AREA].max()) if len(raw_stats) > 1 else 0
+    _, _, raw_stats, raw_cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
+    if len(raw_stats) > 1:
+      j = 1 + int(np.argmax(raw_stats[1:, cv2.CC_STAT_AREA]))
+      raw_px, raw_cue = int(raw_stats[j, cv2.CC_STAT_AREA]), tuple(map(float, raw_cents[j]))
   mask = open_mask(mask, int(cfg["open_kernel_px"]))
   n, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
   fx = None if intrinsics is None else float(np.asarray(intrinsics)[0, 0])
@@ -282,8 +287,15 @@ def detect(
     if vis < float(_turbidity_config()["min_visibility_m"]):
       return Detection(False, "too_turbid", 0.0, candidates=0, contrast=contrast, visibility_m=vis)
     # Pixels of the colour that form no blob large enough: something is there but too small.
-    reason = "too_small" if blobs or raw_px >= _MIN_RAW_PX else "not_in_view"
-    return Detection(False, reason, 0.0, candidates=len(blobs), contrast=contrast, visibility_m=vis)
+    cue = max(blobs, key=lambda b: b.area).centroid if blobs else raw_cue
+    if blobs or raw_px >= _MIN_RAW_PX:
+      return Detection(
+        False, "too_small", 0.0, candidates=len(blobs), contrast=contrast, visibility_m=vis,
+        cue_px=cue,
+      )  # fmt: skip
+    return Detection(
+      False, "not_in_view", 0.0, candidates=len(blobs), contrast=contrast, visibility_m=vis
+    )
   # With depth, a blob with (almost) no return is the open-water background or beyond range.
   if depth is not None:
     with_depth = [b for b in big if b.depth_m is not None]

@@ -245,6 +245,11 @@ def _finite(name: str, *vals: float) -> None:
 # cell must be in (inside the 30-degree grading cone of tasks/grading.py) and the margin on the
 # flank-facing limit (a flank 60 deg round from the crown faces a camera off the axis by less than
 # asin(tan(depression) / tan(60 deg))).
+# search_for_target: a target whose colour is seen but too small to identify (perception's
+# quality.cue_bearing_deg) is approached in steps of CUE_STEP_M toward that bearing, at most
+# CUE_STEPS times per search (the red cube, 6 cm, is identified from about 1 m in 3C water).
+CUE_STEPS = 4
+CUE_STEP_M = 0.8
 PIPE_CELL_M = 0.5
 PIPE_TRIES = 3
 PIPE_CONE_DEG = 27.0
@@ -374,8 +379,10 @@ class RobotAPI(ManipulationAPI):
     """Returns the structured observation: time_s; vehicle position (NED m), yaw_deg, depth_m,
     velocity (body m/s); gripper opening_m and holding; arm_q (rad); and, with an estimate source
     that provides them, camera status, the task's target (visible, confidence, range_m,
-    bearing_deg (+ = right of the heading), position, axis, quality, source) and landmarks
-    (visible, range_m, bearing_deg, position). Takes no sim time."""
+    bearing_deg (+ = right of the heading), position, axis, quality, source; quality.reason
+    says why it is not visible, and quality.cue_bearing_deg, when present, is the bearing of its
+    colour seen too small to identify) and landmarks (visible, range_m, bearing_deg, position).
+    Takes no sim time."""
     obs_fn = getattr(self._est, "observation", None)
     if obs_fn is not None:
       obs = dict(obs_fn(self._env))
@@ -526,6 +533,8 @@ class RobotAPI(ManipulationAPI):
     altitude: first change depth to fly `altitude` m above the floor (the observation's
     vehicle.altitude_m, from the front depth; skipped while the floor is not in view) and search at
     that depth: a target lying on the floor is seen only within a few metres in turbid water.
+    Wherever it looks, a target whose colour is seen but too small to identify (the observation's
+    target.quality.cue_bearing_deg) is faced and approached in steps of 0.8 m, at most 4 times.
     ok with data["position"] when found; reason "timeout" after `timeout` s of sim time, "workspace
     limit" when the next step would leave the workspace."""
     _finite("search_for_target", timeout, turn_step_deg, leg_m, speed, explore_m, glance_deg)
@@ -548,12 +557,40 @@ class RobotAPI(ManipulationAPI):
     t0 = self._b.sim_time(self._env)
     args = {"name": name, "timeout": timeout, "altitude": altitude}
 
-    def found() -> Result | None:
+    cue_steps = [0]
+
+    def seen() -> Result | None:
       e = self._est.estimate(self._env, name)
       if not e.visible:
         return None
       pos = None if e.position is None else _r3(e.position)
       return self._summary("search_for_target", args, True, "found", t0, {"position": pos})
+
+    def found() -> Result | None:
+      """Visible now; else, while the target reads too small and its colour gives a bearing
+      (quality.cue_bearing_deg), face it and close in by CUE_STEP_M, up to CUE_STEPS times in one
+      search: a small target in turbid water is identified only from nearer."""
+      hit = seen()
+      while hit is None and cue_steps[0] < CUE_STEPS and left() > 0:
+        cue = self._cue_bearing()
+        if cue is None:
+          return None
+        cue_steps[0] += 1
+        heading = math.degrees(self._yaw()) + cue
+        self.turn_to(heading, timeout=min(max(left(), 0.1), 20.0))
+        hit = seen()
+        if hit is not None or left() <= 0 or self._clearance_or(30.0) < CUE_STEP_M + 1.0:
+          return hit
+        v = self._vehicle()
+        h = math.radians(heading)
+        nx, ny = v[0] + CUE_STEP_M * math.cos(h), v[1] + CUE_STEP_M * math.sin(h)
+        try:
+          self._check_position(nx, ny, float(v[2]))
+        except RobotAPIError:
+          return None
+        self.move_to(nx, ny, float(v[2]), heading, speed, timeout=min(left(), 30.0), tolerance=0.2)
+        hit = seen()
+      return hit
 
     def left() -> float:
       return timeout - (self._b.sim_time(self._env) - t0)
@@ -1136,6 +1173,15 @@ class RobotAPI(ManipulationAPI):
     return self._summary("follow_target", args, True, "ok", t0, self._dist_data(dists))
 
   # -- bookkeeping of composite primitives ------------------------------------------------------------
+  def _cue_bearing(self) -> float | None:
+    """The target's quality.cue_bearing_deg (perception: its colour seen too small), or None."""
+    obs_fn = getattr(self._est, "observation", None)
+    if obs_fn is None:
+      return None
+    q = (obs_fn(self._env).get("target") or {}).get("quality") or {}
+    c = q.get("cue_bearing_deg")
+    return None if c is None or not math.isfinite(float(c)) else float(c)
+
   def _clearance(self) -> float | None:
     """Free water ahead (m) from the observation (vehicle.clearance_m), or None without one."""
     obs_fn = getattr(self._est, "observation", None)

@@ -178,14 +178,23 @@ def test_visibility_tells_turbid_water_from_clear_and_coastal(optics, standoff, 
   assert float(np.min(o.beta_d)) <= rate <= float(np.max(o.beta_b))
 
 
-def test_distant_target_is_too_small(perceptions):
+@pytest.mark.parametrize("lateral", [0.0, 0.3])
+def test_distant_target_is_too_small(perceptions, lateral):
   # 2.5 m short of the grasp pose (about 3 m from the front camera) the 40 mm target covers 10
   # front pixels in clear water: seen, too small to confirm.
-  f, w, task, p, a = rendered.frames("pick_redx_shallow", standoff=2.5, optics="clear", wrist=WRIST)
-  obs, _ = perceptions(task).target(f, key="small")
+  f, w, task, p, a = rendered.frames(
+    "pick_redx_shallow", standoff=2.5, lateral=lateral, optics="clear", wrist=WRIST
+  )
+  obs, _ = perceptions(task).target(f, key=("small", lateral))
   assert 0 < np.sum(np.asarray(f.front_seg) == w.scene.object_geoms[0]) < 12
   assert not obs["visible"] and obs["position"] is None and obs["axis"] is None
   assert obs["quality"]["reason"] == "too_small"
+  # Its colour's bearing, to look closer: against the true bearing from the front camera.
+  t_wf = np.asarray(f.T_world_front, np.float64)
+  d, fwd = np.asarray(p)[:3] - t_wf[:3, 3], t_wf[:3, 2]
+  true = np.degrees(np.arctan2(d[1], d[0]) - np.arctan2(fwd[1], fwd[0]))
+  true = (true + 180.0) % 360.0 - 180.0
+  assert abs(obs["quality"]["cue_bearing_deg"] - true) < 1.0, (obs["quality"], true)
 
 
 @pytest.mark.parametrize("optics", ["clear", "coastal"])

@@ -75,6 +75,10 @@ def test_tiny_target_is_too_small():
   assert 0 < np.sum(f.front_seg == 5) < 12  # the renderer shows it, a few pixels
   det = segment.detect(f.rgb, "red", size=(0.15, 0.04), depth=f.front_depth, intrinsics=f.K_front)
   assert not det.visible and det.reason == "too_small"
+  # The cue to look closer: the centroid of the colour's clump, on the rendered object's pixels.
+  vs, us = np.nonzero(f.front_seg == 5)
+  assert det.cue_px is not None
+  assert abs(det.cue_px[0] - us.mean()) <= 2.0 and abs(det.cue_px[1] - vs.mean()) <= 2.0
 
 
 def test_turbid_water_is_too_turbid():

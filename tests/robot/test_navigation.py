@@ -260,3 +260,51 @@ def test_a_loop_round_a_small_feature_is_not_a_lap():
   r = api_lib.RobotAPI(b, 0, PostSource(b)).orbit_target("wreck", standoff=2.0, timeout=200)
   assert not r.ok and r.reason == "timeout"
   assert abs(r.data["turned_deg"]) >= 360.0 and abs(r.data["swept_deg"]) < 360.0
+
+
+class SmallTargetSource(ConeSource):
+  """A target identified only within `see_m`; from there to `cue_m` its colour is seen too small
+  to identify, and the observation carries that colour's bearing (quality.cue_bearing_deg)."""
+
+  def __init__(self, backend, target, see_m: float = 1.0, cue_m: float = 3.0) -> None:
+    super().__init__(backend, target, see_m)
+    self.cue_m = cue_m
+
+  def _bearing(self) -> tuple[float, float]:
+    d = self.p - self.b.pos
+    brg = math.degrees(math.atan2(d[1], d[0]) - self.b.yaw)
+    return (brg + 180.0) % 360.0 - 180.0, float(np.linalg.norm(d[:2]))
+
+  def observation(self, env):
+    obs = super().observation(env)
+    brg, dist = self._bearing()
+    cue = round(brg, 2) if abs(brg) <= 40.0 and self.see_m < dist <= self.cue_m else None
+    obs["target"] = {"visible": False, "quality": {"reason": "too_small", "cue_bearing_deg": cue}}
+    return obs
+
+
+def test_search_closes_in_on_a_target_seen_too_small():
+  # 2.4 m away, 30 deg right of the heading: too small to identify from there. The search faces
+  # the colour's bearing and closes in 0.8 m at a time until the target is identified (1 m).
+  start = np.array([0.0, 0.0, 2.0])
+  tgt = start + 2.4 * np.array([math.cos(math.radians(30)), math.sin(math.radians(30)), 0.0])
+  b = KinematicBackend(start, yaw_deg=0.0)
+  robot = api_lib.RobotAPI(b, 0, SmallTargetSource(b, tgt))
+  r = robot.search_for_target("target", timeout=120.0, speed=0.5)
+  assert r.ok and r.reason == "found", r
+  assert np.linalg.norm(b.pos[:2] - tgt[:2]) <= 1.0
+  assert b.path == pytest.approx(2 * api_lib.CUE_STEP_M, abs=1e-6)  # two steps straight at it
+  assert math.degrees(b.yaw) == pytest.approx(30.0, abs=1e-6)
+
+
+def test_search_stops_closing_in_after_its_cue_steps():
+  # The colour stays in view but the target is never identified (see_m = 0): at most CUE_STEPS
+  # approaches, then the ordinary search goes on until the timeout.
+  b = KinematicBackend([0.0, 0.0, 2.0], yaw_deg=0.0)
+  robot = api_lib.RobotAPI(b, 0, SmallTargetSource(b, [9.0, 0.0, 2.0], see_m=0.0, cue_m=100.0))
+  r = robot.search_for_target("target", timeout=60.0, speed=0.5)
+  assert not r.ok and r.reason == "timeout"
+  xs = [p[0] for p, _ in b.track]
+  reach = api_lib.CUE_STEPS * api_lib.CUE_STEP_M
+  assert max(xs) == pytest.approx(reach, abs=1e-6)  # it closed in first, no further
+  assert xs.index(max(xs)) < 2 * api_lib.CUE_STEPS  # a turn and a step per approach
