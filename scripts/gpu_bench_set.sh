@@ -13,6 +13,11 @@
 #   whole                render + perception frames/s vs batch (scripts/bench_perception.py --whole)
 #   icp                  ICP clouds/s vs batch (scripts/bench_perception.py)
 #   eval                 evaluation wall time and time shares (scripts/bench_eval.py)
+#   agent, agent_nomem, agent_vlm, agent_single, agent_open
+#                        the paper suite, AGENT_TRIALS (default 2) trials per task, with the full /
+#                        no-memory / vlm-perception / single-agent / open-loop agent on the heuristic
+#                        backend, split into AGENT_PROCS (default 8) processes (scripts/eval_parts.sh);
+#                        AGENT_TASKS (comma-separated) narrows the tasks
 #   physics              physics env-steps/s vs batch (scripts/bench_physics.py)
 set -u
 out=${1:?usage: gpu_bench_set.sh OUT STEP[:SECONDS] ...}
@@ -49,6 +54,15 @@ run_step() {
         --out "$out/icp.json" ;;
     eval)
       python3 scripts/bench_eval.py --batches 48 --budget-s $((cap - 60)) --out "$out/eval.json" ;;
+    agent|agent_nomem|agent_vlm|agent_single|agent_open)
+      local m=${step#agent}
+      case $m in ""|_) m=full ;; _nomem) m=no-memory ;; _vlm) m=vlm-perception ;;
+        _single) m=single-agent ;; _open) m=open-loop ;; esac
+      AQUACAP="python3 -m aquacap_mjx.cli" scripts/eval_parts.sh "$work/$step" \
+        "${AGENT_PROCS:-8}" $((cap - 40)) -- --suite paper --trials "${AGENT_TRIALS:-2}" \
+        ${AGENT_TASKS:+--tasks "$AGENT_TASKS"} --method "$m" --backend heuristic --batch 16
+      cp "$work/$step/merged/summary.md" "$out/$step.summary.md" 2>/dev/null
+      cp "$work/$step/merged/trials.jsonl" "$out/$step.trials.jsonl" 2>/dev/null ;;
     physics)
       python3 scripts/bench_physics.py --scenes open_water,grasp --hydro on \
         --batches 1,1024,8192 --steps 50 --reps 3 ;;
