@@ -24,6 +24,7 @@ import numpy as np
 from aquacap_mjx.robot import stepper as st
 from aquacap_mjx.robot.manipulation import ManipulationAPI
 from aquacap_mjx.robot.stepper import TrialOver
+from aquacap_mjx.sim import scene as scene_lib
 
 __all__ = [
   "BudgetExceeded",
@@ -250,6 +251,14 @@ def _finite(name: str, *vals: float) -> None:
 # CUE_STEPS times per search (the red cube, 6 cm, is identified from about 1 m in 3C water).
 CUE_STEPS = 4
 CUE_STEP_M = 0.8
+# search_for_target with the arm out of its stowed pose (scene.ARM_STOW; e.g. after a grasp that
+# closed on nothing, the jaws beside the target): back off and rise first, since a turn in place
+# sweeps the arm 0.5-0.6 m ahead of the hull through whatever is there (a standing target, 15-25
+# cm tall, was knocked over so). ARM_OUT_RAD: a joint this far from its stowed angle is out.
+CLEAR_BACK_M = 0.5
+CLEAR_RISE_M = 0.3
+ARM_OUT_RAD = 0.15
+ARM_STOW_Q = np.array([scene_lib.ARM_STOW[j] for j in st.ARM_JOINTS])
 PIPE_CELL_M = 0.5
 PIPE_TRIES = 3
 PIPE_CONE_DEG = 27.0
@@ -535,6 +544,8 @@ class RobotAPI(ManipulationAPI):
     that depth: a target lying on the floor is seen only within a few metres in turbid water.
     Wherever it looks, a target whose colour is seen but too small to identify (the observation's
     target.quality.cue_bearing_deg) is faced and approached in steps of 0.8 m, at most 4 times.
+    With the arm out of its stowed pose and the target not in view, it first backs off 0.5 m and
+    rises 0.3 m: a turn in place sweeps the arm through what is in front of the hull.
     ok with data["position"] when found; reason "timeout" after `timeout` s of sim time, "workspace
     limit" when the next step would leave the workspace."""
     _finite("search_for_target", timeout, turn_step_deg, leg_m, speed, explore_m, glance_deg)
@@ -614,6 +625,13 @@ class RobotAPI(ManipulationAPI):
           clear[yaw0 + k * turn_step_deg] = c
       return None, clear
 
+    if self._arm_out() and seen() is None:
+      try:
+        self.move_relative(
+          forward=-CLEAR_BACK_M, down=-CLEAR_RISE_M, speed=speed, timeout=min(left(), 20.0)
+        )
+      except RobotAPIError:  # the workspace's edge behind: search from here
+        pass
     yaw0 = math.degrees(self._yaw())
     if altitude is not None:
       hit = found()
@@ -1173,6 +1191,13 @@ class RobotAPI(ManipulationAPI):
     return self._summary("follow_target", args, True, "ok", t0, self._dist_data(dists))
 
   # -- bookkeeping of composite primitives ------------------------------------------------------------
+  def _arm_out(self) -> bool:
+    """The arm is out of its stowed pose (scene.ARM_STOW) by more than ARM_OUT_RAD on a joint."""
+    q = np.asarray(self._b.state(self._env).get("arm_q", ()), np.float64)
+    if q.size != len(ARM_STOW_Q):
+      return False
+    return bool(np.max(np.abs(q - ARM_STOW_Q)) > ARM_OUT_RAD)
+
   def _cue_bearing(self) -> float | None:
     """The target's quality.cue_bearing_deg (perception: its colour seen too small), or None."""
     obs_fn = getattr(self._est, "observation", None)

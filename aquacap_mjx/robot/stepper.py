@@ -246,6 +246,10 @@ def env_world(world: world_lib.World, task: EnvTask | None) -> world_lib.World:
 ControlFn = Callable[[Setpoints, Any, world_lib.WorldState], tuple[world_lib.Action, Any]]
 
 
+# The arm's joints in the order of the host state's "arm_q" (the default arm_joints).
+ARM_JOINTS = ("alpha_e", "alpha_d", "alpha_c", "alpha_b")
+
+
 class MjxBatchBackend:
   """B envs of one World, stepped in lockstep ticks of `tick_s` sim seconds on a stepper thread.
 
@@ -271,7 +275,7 @@ class MjxBatchBackend:
     ctrl_init: Callable[[world_lib.WorldState], Any],
     setpoints_init: Callable[[world_lib.WorldState], Setpoints],
     *,
-    arm_joints: tuple[str, ...] = ("alpha_e", "alpha_d", "alpha_c", "alpha_b"),
+    arm_joints: tuple[str, ...] = ARM_JOINTS,
     gripper_joints: tuple[str, ...] = ("hande_left", "hande_right"),
     tick_s: float = 0.1,
     seed: int = 0,

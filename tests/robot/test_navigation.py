@@ -308,3 +308,29 @@ def test_search_stops_closing_in_after_its_cue_steps():
   reach = api_lib.CUE_STEPS * api_lib.CUE_STEP_M
   assert max(xs) == pytest.approx(reach, abs=1e-6)  # it closed in first, no further
   assert xs.index(max(xs)) < 2 * api_lib.CUE_STEPS  # a turn and a step per approach
+
+
+class ArmOutBackend(KinematicBackend):
+  """The kinematic vehicle with the arm at its grasp pose (scene.ARM_HOME), not stowed."""
+
+  def state(self, env):
+    from aquacap_mjx.sim import scene
+
+    return {**super().state(env), "arm_q": np.array([scene.ARM_HOME[j] for j in st.ARM_JOINTS])}
+
+
+def test_search_with_the_arm_out_backs_off_and_rises_before_turning():
+  # After a grasp that closed on nothing the jaws are beside the target: the first motion is
+  # straight back and up (no turn), then the search turns in place as usual.
+  b = ArmOutBackend([0.0, 0.0, 2.0], yaw_deg=90.0)
+  robot = api_lib.RobotAPI(b, 0, ConeSource(b, [0.0, -6.0, 2.0], see_m=8.0))
+  r = robot.search_for_target("target", timeout=120.0)
+  assert r.ok, r
+  (p0, y0), (_, y1) = b.track[0], b.track[1]
+  want = [0.0, -api_lib.CLEAR_BACK_M, 2.0 - api_lib.CLEAR_RISE_M]
+  assert p0 == pytest.approx(want, abs=1e-9) and math.degrees(y0) == pytest.approx(90.0)
+  assert math.degrees(y1) != pytest.approx(90.0)  # then it turned
+  # Stowed (the plain backend has no arm), the search starts turning at once.
+  b2 = KinematicBackend([0.0, 0.0, 2.0], yaw_deg=90.0)
+  api_lib.RobotAPI(b2, 0, ConeSource(b2, [0.0, -6.0, 2.0], see_m=8.0)).search_for_target("t")
+  assert b2.track[0][0] == pytest.approx([0.0, 0.0, 2.0])
