@@ -112,7 +112,7 @@ class Timers:
     }
     self.calls: dict[str, int] = {}
     self.ticks = 0
-    self.env_ticks = 0  # sum over ticks of envs that advanced
+    self.env_sim_s = 0.0  # sim time advanced, summed over envs and calls
     self.tick_s = 0.1
     self.t0 = time.monotonic()
     self.run_t0: float | None = None
@@ -131,7 +131,7 @@ class Timers:
       out["ticks"] = self.ticks
       out["calls"] = dict(self.calls)
       out["method_s"] += sum(now - t for t in self.in_method.values())  # methods still running
-      out["env_sim_s"] = self.env_ticks * self.tick_s
+      out["env_sim_s"] = self.env_sim_s
       out["wall_s"] = now - self.t0
       out["run_wall_s"] = now - self.run_t0 if self.run_t0 else 0.0
       out["meta"] = getattr(self, "meta", None)
@@ -188,13 +188,16 @@ def _worker(out_dir: Path, cfg: dict) -> int:
       tick = b.tick
 
       def timed_tick():
-        active = sum(1 for e in list(b._futures) if not b._paused[e])  # envs this tick advances
+        before = [b.sim_time(e) for e in range(b.num_envs)]
         t1 = time.perf_counter()
         tick()
+        dt = time.perf_counter() - t1
+        # sim time the envs advanced in this call (one tick, or several: --ticks-per-call)
+        adv = sum(max(0.0, b.sim_time(e) - t0) for e, t0 in enumerate(before))
         with T.lock:
-          T.t["physics_s"] += time.perf_counter() - t1
+          T.t["physics_s"] += dt
           T.ticks += 1
-          T.env_ticks += active
+          T.env_sim_s += adv
 
       b.tick = timed_tick
       post = b.post
@@ -270,6 +273,7 @@ def _worker(out_dir: Path, cfg: dict) -> int:
     method=cfg["method"],
     backend=cfg["backend"],
     batch=int(cfg["batch"]),
+    ticks_per_call=int(cfg.get("ticks_per_call", 1)),
   )
   res = runner.run_eval(opts, out_dir, quiet=True, trial_batch_cls=TimedTrialBatch)
   stop.set()
@@ -320,9 +324,10 @@ def _paper_extrapolation(recs: list[dict], agg_rate: float) -> dict | None:
   }
 
 
-def bench_one(a, batch: int, base: Path) -> dict:
-  d = base / f"B{batch}"
+def bench_one(a, batch: int, base: Path, tpc: int = 1) -> dict:
+  d = base / (f"B{batch}" if tpc == 1 else f"B{batch}_K{tpc}")
   cfg = {
+    "ticks_per_call": tpc,
     "suite": a.suite,
     "tasks": a.tasks.split(",") if a.tasks else None,
     "trials": a.trials,
@@ -356,6 +361,7 @@ def bench_one(a, batch: int, base: Path) -> dict:
   agg = timing.get("env_sim_s", 0.0) / run_wall if run_wall else 0.0
   out = {
     "batch": batch,
+    "ticks_per_call": tpc,
     "device": (timing.get("meta") or {}).get("device_kind"),
     "cut_by_budget": cut,
     "returncode": p.returncode,
@@ -403,6 +409,11 @@ def main() -> int:
   p.add_argument("--method", default="full")
   p.add_argument("--backend", default="heuristic")
   p.add_argument("--batches", default="48")
+  p.add_argument(
+    "--ticks-per-call",
+    default="1",
+    help="comma-separated stepper ticks per jitted call; every batch size runs with each",
+  )
   p.add_argument("--budget-s", type=float, default=420.0, help="wall budget per batch size")
   p.add_argument("--keep", type=Path, help="keep the run folders here (default: a temp folder)")
   p.add_argument("--out", type=Path)
@@ -419,21 +430,22 @@ def main() -> int:
   print(json.dumps(meta), flush=True)
   base = a.keep or Path(tempfile.mkdtemp(prefix="aquacap_bench_eval_"))
   results = []
-  for b in [int(x) for x in a.batches.split(",")]:
-    r = bench_one(a, b, base)
+  combos = [(int(b), int(k)) for b in a.batches.split(",") for k in a.ticks_per_call.split(",")]
+  for b, k in combos:
+    r = bench_one(a, b, base, k)
     results.append(r)
     print(json.dumps(r), flush=True)
     if a.out:
       a.out.write_text(json.dumps({"meta": meta, "results": results}, indent=2))
   print(
-    "\n| B | trials done | run wall s | trials/h | env-sim-s/s | physics | render+percep | "
+    "\n| B | K | trials done | run wall s | trials/h | env-sim-s/s | physics | render+percep | "
     "LLM | agent host | paper suite (extrapolated) |"
   )
-  print("|---|---|---|---|---|---|---|---|---|---|")
+  print("|---|---|---|---|---|---|---|---|---|---|---|")
   for r in results:
     ts, ex = r["thread_seconds"], r["paper_extrapolation"] or {}
     print(
-      f"| {r['batch']} | {r['trials_finished']}{' (cut)' if r['cut_by_budget'] else ''} "
+      f"| {r['batch']} | {r['ticks_per_call']} | {r['trials_finished']}{' (cut)' if r['cut_by_budget'] else ''} "
       f"| {r['run_wall_s']} | {r['trials_per_hour']} | {r['env_sim_s_per_wall_s']} "
       f"| {ts['physics_s']} s | {ts['render_percep_s']} s | {ts['llm_s']} s "
       f"| {ts['agent_host_s']} s | {ex.get('paper_wall_h', '-')} h |"

@@ -71,8 +71,11 @@ class EvalOptions:
   factory's keyword arguments. backend: the LLM backend. replay_from: the recording a replay
   answers from (default DIR/llm_calls.jsonl). estimates: "auto" (the method's own preference,
   else privileged) | "privileged". batch: envs per scene family. tick_s, settle_s, after_s:
-  TrialBatch's clock (config: they change outcomes). part: (I, N), this process runs trials
-  k = I, I + N, ... of the suite order (several hosts: `aquacap compare --merge` joins the parts).
+  TrialBatch's clock (config: they change outcomes). ticks_per_call: stepper ticks per jitted
+  call (robot/stepper.py; each env's states are those of single ticks, to round-off, but the
+  trajectory samples fall between calls, so a value other than 1 is config). part: (I, N), this
+  process runs trials k = I, I + N, ... of the suite order (`aquacap compare --merge` joins the
+  parts; scripts/eval_parts.sh runs them as processes of one host).
   jobs: scene families run at once, each its own TrialBatch on its own threads (0: automatic, see
   family_jobs; not config: a trial depends on its own env's commands only). The CLI's default is
   0; the library's is 1 (scripts/bench_eval.py reads the stepper as one thread).
@@ -88,6 +91,7 @@ class EvalOptions:
   estimates: str = "auto"
   batch: int = 16
   tick_s: float = 0.1
+  ticks_per_call: int = 1
   settle_s: float = 0.5
   after_s: float = 10.0
   part: tuple[int, int] | None = None
@@ -160,7 +164,13 @@ def run_config(opts: EvalOptions, models: Mapping[str, Any]):
     "backend": opts.backend,
     "models": dict(models),
     "estimates": opts.estimates,
-    "trial_clock": {"tick_s": opts.tick_s, "settle_s": opts.settle_s, "after_s": opts.after_s},
+    "trial_clock": {
+      "tick_s": opts.tick_s,
+      "settle_s": opts.settle_s,
+      "after_s": opts.after_s,
+      # Only trajectory sample times depend on it (samples are taken between calls).
+      **({"ticks_per_call": opts.ticks_per_call} if opts.ticks_per_call != 1 else {}),
+    },
     "task_file_sha256": _file_sha256(suite_lib.PAPER_TOML),
     **({"part": list(opts.part)} if opts.part is not None else {}),
   }
@@ -600,6 +610,8 @@ def run_eval(
     out_dir = Path(out_dir) / f"part-{jax.process_index()}-of-{jax.process_count()}"
   if opts.batch < 1:
     raise EvalError("--batch must be at least 1")
+  if not isinstance(opts.ticks_per_call, int) or opts.ticks_per_call < 1:
+    raise EvalError("--ticks-per-call must be a positive integer")
   if opts.jobs < 0:
     raise EvalError("--jobs must be >= 0 (0: automatic)")
   if opts.estimates not in ("auto", "privileged"):
@@ -687,6 +699,7 @@ def run_eval(
       tick_s=opts.tick_s,
       settle_s=opts.settle_s,
       after_s=opts.after_s,
+      **({"ticks_per_call": opts.ticks_per_call} if opts.ticks_per_call != 1 else {}),
     )
     if mesh is not None and tb.num_envs % sharding.num_shards(mesh) == 0:
       _shard_trial_batch(tb, mesh)
@@ -772,6 +785,13 @@ def register(sub) -> None:
   )
   p.add_argument("--batch", type=int, default=16, help="envs per scene family (not config)")
   p.add_argument(
+    "--ticks-per-call",
+    type=int,
+    default=1,
+    help="stepper ticks per jitted call (fewer host round-trips; changes only trajectory "
+    "sample times, so it is config when not 1)",
+  )
+  p.add_argument(
     "--jobs",
     type=int,
     default=0,
@@ -806,6 +826,7 @@ def run(args) -> int:
     replay_from=args.replay_from,
     estimates=args.estimates,
     batch=args.batch,
+    ticks_per_call=args.ticks_per_call,
     part=args.part,
     jobs=args.jobs,
   )

@@ -426,6 +426,7 @@ class TrialBatch:
     after_s: float = 10.0,
     world: world_lib.World | None = None,
     trajectory_dt: float | None = 1.0,
+    ticks_per_call: int = 1,
   ):
     self.trials = _trial_list(trials)
     self.trajectory_dt = trajectory_dt
@@ -464,6 +465,7 @@ class TrialBatch:
       initial_state=init_ws,
       env_task=env_task,
       monitor=st.Monitor(self.monitor.update, self.monitor.done, ms0),
+      ticks_per_call=ticks_per_call,
     )
     for e in range(self.num_envs):
       self.backend.close(e, "not started")

@@ -27,6 +27,7 @@ def make_backend(
   initial_state: world_lib.WorldState | None = None,
   env_task: st.EnvTask | None = None,
   monitor: st.Monitor | None = None,
+  ticks_per_call: int = 1,
 ):
   """An MjxBatchBackend whose envs run the project's controllers (trial arguments: see
   MjxBatchBackend)."""
@@ -78,4 +79,5 @@ def make_backend(
     initial_state=initial_state,
     env_task=env_task,
     monitor=monitor,
+    ticks_per_call=ticks_per_call,
   )

@@ -262,6 +262,12 @@ class MjxBatchBackend:
   states) replaces the seeded World.reset; env_task (a batched EnvTask) gives each env its own model
   leaves and boat path; monitor (a Monitor) is updated after every control step. Without them the
   backend is a plain batch of the World.
+
+  ticks_per_call: ticks run in one jitted call (`_multi_tick`): an env stops at the tick that ends
+  its command, so each env's states are those of single ticks, and the host round-trips (and the
+  stepper's share of the GIL) drop by up to that factor; the cost is that a finished command is
+  seen at the end of the call, up to ticks_per_call - 1 ticks of wall time later. `ticks` counts
+  calls.
   """
 
   # Batched (leading env axis) attributes; sharding helpers place these over devices.
@@ -282,9 +288,13 @@ class MjxBatchBackend:
     initial_state: world_lib.WorldState | None = None,
     env_task: EnvTask | None = None,
     monitor: Monitor | None = None,
+    ticks_per_call: int = 1,
   ):
     if num_envs < 1:
       raise ValueError("num_envs must be at least 1")
+    if not isinstance(ticks_per_call, int) or ticks_per_call < 1:
+      raise ValueError(f"ticks_per_call must be a positive integer, got {ticks_per_call!r}")
+    self.ticks_per_call = ticks_per_call
     n = round(tick_s / world.config.control_dt)
     if n < 1 or abs(n * world.config.control_dt - tick_s) > 1e-9:
       raise ValueError(f"tick_s {tick_s} is not a multiple of control_dt {world.config.control_dt}")
@@ -318,6 +328,7 @@ class MjxBatchBackend:
     )
     self._boat = world.scene.boat_mocap
     self._tick = jax.jit(jax.vmap(self._env_tick))
+    self._multi = jax.jit(self._multi_tick)
     self.object_names = tuple(o.name for o in world.scene.config.objects)
     bodies = world.scene.object_bodies
     vehicle_states = (
@@ -398,6 +409,37 @@ class MjxBatchBackend:
     status = jp.where(run, status, RUNNING)
     done = mon.done(ms_out) if mon is not None else jp.array(False)
     return ws_out, cs_out, ms_out, status, errors, done
+
+  def _multi_tick(self, sp, cmds, ws, cs, active, task, ms, armed):
+    """Up to ticks_per_call ticks of the batch in one call. An env stops advancing at the end of
+    the tick that finished its command (done, timeout, fault) or made its armed monitor done, and
+    keeps that tick's status, errors and state until the call returns: what the host would have
+    seen after that single tick (an idle env does not advance, so a command posted later runs
+    from the same state). The call ends early once no env is still running."""
+    tick = jax.vmap(self._env_tick)
+    shapes = jax.eval_shape(tick, sp, cmds, ws, cs, active, task, ms)
+    live = active & (cmds.kind != IDLE)
+    status = jp.full(shapes[3].shape, RUNNING, shapes[3].dtype)
+    errors = jp.zeros(shapes[4].shape, shapes[4].dtype)
+    if self._monitor is not None:
+      done = jax.vmap(self._monitor.done)(ms)
+    else:
+      done = jp.zeros(shapes[5].shape, shapes[5].dtype)
+
+    def cond(c):
+      return (c[0] < self.ticks_per_call) & jp.any(c[4])
+
+    def body(c):
+      i, ws, cs, ms, live, status, errors, done = c
+      ws, cs, ms, s1, e1, d1 = tick(sp, cmds, ws, cs, live, task, ms)
+      status = jp.where(live, s1, status)
+      errors = jp.where(live[:, None], e1, errors)
+      done = jp.where(live, d1, done)
+      live = live & (s1 == RUNNING) & ~(d1 & armed)
+      return i + 1, ws, cs, ms, live, status, errors, done
+
+    c = jax.lax.while_loop(cond, body, (0, ws, cs, ms, live, status, errors, done))
+    return c[1], c[2], c[3], c[5], c[6], c[7]
 
   def _check(self, sp: Setpoints, cmd: Command, ws: world_lib.WorldState):
     w = self.world
@@ -615,9 +657,13 @@ class MjxBatchBackend:
   def _tick_locked(self) -> None:
     with self._lock:
       active = jp.asarray(~self._paused)
+      armed = jp.asarray(self._armed)
       sp, cmds, task, ms = self.setpoints, self.commands, self.env_task, self.mstate
       ws, cs = self.wstate, self.cstate
-    ws, cs, ms, status, errors, done = self._tick(sp, cmds, ws, cs, active, task, ms)
+    if self.ticks_per_call > 1:
+      ws, cs, ms, status, errors, done = self._multi(sp, cmds, ws, cs, active, task, ms, armed)
+    else:
+      ws, cs, ms, status, errors, done = self._tick(sp, cmds, ws, cs, active, task, ms)
     status, errors, done = jax.device_get((status, errors, done))
     with self._lock:
       self.wstate, self.cstate, self.mstate = ws, cs, ms

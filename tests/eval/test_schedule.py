@@ -139,3 +139,12 @@ def test_parts_of_a_run_partition_its_trials_and_share_its_config():
   assert configs[0]["trials_per_task"] == {"goto_water_tower": 1, "inspect_pipe_sea": 1}
   with pytest.raises(runner.EvalError, match="selects no trials"):
     runner.plan_trials(runner.dataclasses.replace(whole, part=(2, 3)))
+
+
+def test_ticks_per_call_is_config_only_when_not_one():
+  # One tick per call is the clock every earlier run used: its config (and hash) stay as they
+  # were; more ticks per call move the trajectory samples, so they are recorded.
+  base = runner.run_config(runner.EvalOptions(suite="smoke"), {})
+  assert "ticks_per_call" not in base["trial_clock"]
+  more = runner.run_config(runner.EvalOptions(suite="smoke", ticks_per_call=8), {})
+  assert more["trial_clock"] == dict(base["trial_clock"], ticks_per_call=8)

@@ -219,3 +219,36 @@ def test_env_data_is_that_envs_row(backend):
   assert d.qpos.ndim == 1
   with pytest.raises(IndexError):
     backend.env_data(B)
+
+
+def test_several_ticks_per_call_give_each_env_its_single_tick_states(open_water_world):
+  # The same commands on a backend ticking one tick per call and one running up to 7 ticks per
+  # call: each env stops at the tick that ends its command, so results and states agree (the
+  # reference is the single-tick backend; the programs differ, hence round-off tolerance).
+  single = _make(open_water_world)
+  multi = _make(open_water_world, ticks_per_call=7)
+  posts = [
+    (0, {"vehicle_pos": [0.4, 0.0, 0.0]}, st.VEHICLE, 30.0),
+    (1, {}, st.WAIT, 0.7),
+    (2, {"vehicle_pos": [40.0, 0.0, 0.0]}, st.VEHICLE, 1.3),  # times out
+  ]
+  results = []
+  for b in (single, multi):
+    futs = [b.post(e, sp, kind, timeout_s=t) for e, sp, kind, t in posts]
+    for _ in range(400):
+      b.tick()
+      if all(f.done() for f in futs):
+        break
+    results.append([f.result(timeout=0) for f in futs])
+  assert multi.ticks < single.ticks / 3  # fewer calls
+  for r1, r7 in zip(*results, strict=True):
+    assert r1.status == r7.status
+    assert r7.sim_time == pytest.approx(r1.sim_time, abs=1e-6)
+    assert r7.errors == pytest.approx(r1.errors, rel=1e-4, abs=1e-5)
+  assert [r.status for r in results[0]] == ["done", "done", "timeout"]
+  for e in range(B):
+    np.testing.assert_allclose(
+      single.state(e)["vehicle"], multi.state(e)["vehicle"], rtol=1e-5, atol=1e-6
+    )
+  with pytest.raises(ValueError, match="ticks_per_call"):
+    _make(open_water_world, ticks_per_call=0)
