@@ -17,7 +17,7 @@
 #                        the paper suite, AGENT_TRIALS (default 2) trials per task, with the full /
 #                        no-memory / vlm-perception / single-agent / open-loop agent on the heuristic
 #                        backend, split into AGENT_PROCS (default 8) processes (scripts/eval_parts.sh);
-#                        AGENT_TASKS (comma-separated) narrows the tasks
+#                        AGENT_TASKS (comma-separated) narrows the tasks; AGENT_TPC: ticks per call
 #   physics              physics env-steps/s vs batch (scripts/bench_physics.py)
 set -u
 out=${1:?usage: gpu_bench_set.sh OUT STEP[:SECONDS] ...}
@@ -53,14 +53,17 @@ run_step() {
       python3 scripts/bench_perception.py --batches 1,16,64,256,1024,4096 --no-open3d \
         --out "$out/icp.json" ;;
     eval)
-      python3 scripts/bench_eval.py --batches 48 --budget-s $((cap - 60)) --out "$out/eval.json" ;;
+      python3 scripts/bench_eval.py --batches "${BENCH_BATCHES:-48}" \
+        --ticks-per-call "${BENCH_TPC:-1}" --budget-s "${BENCH_BUDGET_S:-$((cap - 60))}" \
+        --out "$out/eval.json" ;;
     agent|agent_nomem|agent_vlm|agent_single|agent_open)
       local m=${step#agent}
       case $m in ""|_) m=full ;; _nomem) m=no-memory ;; _vlm) m=vlm-perception ;;
         _single) m=single-agent ;; _open) m=open-loop ;; esac
       AQUACAP="python3 -m aquacap_mjx.cli" scripts/eval_parts.sh "$work/$step" \
         "${AGENT_PROCS:-8}" $((cap - 40)) -- --suite paper --trials "${AGENT_TRIALS:-2}" \
-        ${AGENT_TASKS:+--tasks "$AGENT_TASKS"} --method "$m" --backend heuristic --batch 16
+        ${AGENT_TASKS:+--tasks "$AGENT_TASKS"} --method "$m" --backend heuristic --batch 16 \
+        --ticks-per-call "${AGENT_TPC:-1}"
       cp "$work/$step/merged/summary.md" "$out/$step.summary.md" 2>/dev/null
       cp "$work/$step/merged/trials.jsonl" "$out/$step.trials.jsonl" 2>/dev/null ;;
     physics)
