@@ -570,6 +570,18 @@ class RobotAPI(ManipulationAPI):
 
     cue_steps = [0]
 
+    def ahead(heading: float, dist: float) -> tuple[float, float, float] | None:
+      """The point dist m from the vehicle along heading (deg) at its depth; None outside the
+      workspace."""
+      v = self._vehicle()
+      h = math.radians(heading)
+      p = (float(v[0] + dist * math.cos(h)), float(v[1] + dist * math.sin(h)), float(v[2]))
+      try:
+        self._check_position(*p)
+      except RobotAPIError:
+        return None
+      return p
+
     def seen() -> Result | None:
       e = self._est.estimate(self._env, name)
       if not e.visible:
@@ -592,14 +604,10 @@ class RobotAPI(ManipulationAPI):
         hit = seen()
         if hit is not None or left() <= 0 or self._clearance_or(30.0) < CUE_STEP_M + 1.0:
           return hit
-        v = self._vehicle()
-        h = math.radians(heading)
-        nx, ny = v[0] + CUE_STEP_M * math.cos(h), v[1] + CUE_STEP_M * math.sin(h)
-        try:
-          self._check_position(nx, ny, float(v[2]))
-        except RobotAPIError:
+        p = ahead(heading, CUE_STEP_M)
+        if p is None:
           return None
-        self.move_to(nx, ny, float(v[2]), heading, speed, timeout=min(left(), 30.0), tolerance=0.2)
+        self.move_to(*p, heading, speed, timeout=min(left(), 30.0), tolerance=0.2)
         hit = seen()
       return hit
 
@@ -663,16 +671,10 @@ class RobotAPI(ManipulationAPI):
         while self._clearance_or(30.0) >= 2.0 * explore_m:
           if left() <= 0:
             return over()
-          v = self._vehicle()
-          h = math.radians(heading)
-          nx, ny = v[0] + explore_m * math.cos(h), v[1] + explore_m * math.sin(h)
-          try:
-            self._check_position(nx, ny, float(v[2]))
-          except RobotAPIError:
+          p = ahead(heading, explore_m)
+          if p is None:
             return self._summary("search_for_target", args, False, "workspace limit", t0)
-          self.move_to(
-            nx, ny, float(v[2]), heading, speed, timeout=min(left(), 60.0), tolerance=0.3
-          )
+          self.move_to(*p, heading, speed, timeout=min(left(), 60.0), tolerance=0.3)
           for g in (0.0, glance_deg, -glance_deg) if glance_deg > 0 else (0.0,):
             if g and left() > 0:
               self.turn_to(heading + g, timeout=min(left(), 20.0))
