@@ -252,11 +252,12 @@ def _finite(name: str, *vals: float) -> None:
 CUE_STEPS = 4
 CUE_STEP_M = 0.8
 # search_for_target with the arm out of its stowed pose (scene.ARM_STOW; e.g. after a grasp that
-# closed on nothing, the jaws beside the target): back off and rise first, since a turn in place
-# sweeps the arm 0.5-0.6 m ahead of the hull through whatever is there (a standing target, 15-25
-# cm tall, was knocked over so). ARM_OUT_RAD: a joint this far from its stowed angle is out.
+# closed on nothing, the jaws beside the target): back off first, since a turn in place sweeps the
+# arm 0.5-0.6 m ahead of the hull through whatever is there (a standing target, 15-25 cm tall, was
+# knocked over so). Backing off at the same depth also brings a target just lost under the arm
+# back into the front camera's view (1.1 m ahead); rising as well (0.3 m, tried) put it below the
+# view after a lift. ARM_OUT_RAD: a joint this far from its stowed angle is out.
 CLEAR_BACK_M = 0.5
-CLEAR_RISE_M = 0.3
 ARM_OUT_RAD = 0.15
 ARM_STOW_Q = np.array([scene_lib.ARM_STOW[j] for j in st.ARM_JOINTS])
 PIPE_CELL_M = 0.5
@@ -544,8 +545,8 @@ class RobotAPI(ManipulationAPI):
     that depth: a target lying on the floor is seen only within a few metres in turbid water.
     Wherever it looks, a target whose colour is seen but too small to identify (the observation's
     target.quality.cue_bearing_deg) is faced and approached in steps of 0.8 m, at most 4 times.
-    With the arm out of its stowed pose and the target not in view, it first backs off 0.5 m and
-    rises 0.3 m: a turn in place sweeps the arm through what is in front of the hull.
+    With the arm out of its stowed pose and the target not in view, it first backs off 0.5 m: a
+    turn in place sweeps the arm through what is in front of the hull.
     ok with data["position"] when found; reason "timeout" after `timeout` s of sim time, "workspace
     limit" when the next step would leave the workspace."""
     _finite("search_for_target", timeout, turn_step_deg, leg_m, speed, explore_m, glance_deg)
@@ -635,9 +636,7 @@ class RobotAPI(ManipulationAPI):
 
     if self._arm_out() and seen() is None:
       try:
-        self.move_relative(
-          forward=-CLEAR_BACK_M, down=-CLEAR_RISE_M, speed=speed, timeout=min(left(), 20.0)
-        )
+        self.move_relative(forward=-CLEAR_BACK_M, speed=speed, timeout=min(left(), 20.0))
       except RobotAPIError:  # the workspace's edge behind: search from here
         pass
     yaw0 = math.degrees(self._yaw())

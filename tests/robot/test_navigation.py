@@ -319,15 +319,15 @@ class ArmOutBackend(KinematicBackend):
     return {**super().state(env), "arm_q": np.array([scene.ARM_HOME[j] for j in st.ARM_JOINTS])}
 
 
-def test_search_with_the_arm_out_backs_off_and_rises_before_turning():
+def test_search_with_the_arm_out_backs_off_before_turning():
   # After a grasp that closed on nothing the jaws are beside the target: the first motion is
-  # straight back and up (no turn), then the search turns in place as usual.
+  # straight back at the same depth (no turn), then the search turns in place as usual.
   b = ArmOutBackend([0.0, 0.0, 2.0], yaw_deg=90.0)
   robot = api_lib.RobotAPI(b, 0, ConeSource(b, [0.0, -6.0, 2.0], see_m=8.0))
   r = robot.search_for_target("target", timeout=120.0)
   assert r.ok, r
   (p0, y0), (_, y1) = b.track[0], b.track[1]
-  want = [0.0, -api_lib.CLEAR_BACK_M, 2.0 - api_lib.CLEAR_RISE_M]
+  want = [0.0, -api_lib.CLEAR_BACK_M, 2.0]
   assert p0 == pytest.approx(want, abs=1e-9) and math.degrees(y0) == pytest.approx(90.0)
   assert math.degrees(y1) != pytest.approx(90.0)  # then it turned
   # Stowed (the plain backend has no arm), the search starts turning at once.
