@@ -256,7 +256,10 @@ CUE_STEP_M = 0.8
 # arm 0.5-0.6 m ahead of the hull through whatever is there (a standing target, 15-25 cm tall, was
 # knocked over so). Backing off at the same depth also brings a target just lost under the arm
 # back into the front camera's view (1.1 m ahead); rising as well (0.3 m, tried) put it below the
-# view after a lift. ARM_OUT_RAD: a joint this far from its stowed angle is out.
+# view after a lift. Then, holding nothing, it stows the arm: at the grasp pose the jaws sit on
+# the front camera's line of sight to a target on the floor ahead (sim/scene.py ARM_STOW says
+# why), and a target lost at lift-off was not seen again from there. ARM_OUT_RAD: a joint this far
+# from its stowed angle is out.
 CLEAR_BACK_M = 0.5
 ARM_OUT_RAD = 0.15
 ARM_STOW_Q = np.array([scene_lib.ARM_STOW[j] for j in st.ARM_JOINTS])
@@ -545,8 +548,9 @@ class RobotAPI(ManipulationAPI):
     that depth: a target lying on the floor is seen only within a few metres in turbid water.
     Wherever it looks, a target whose colour is seen but too small to identify (the observation's
     target.quality.cue_bearing_deg) is faced and approached in steps of 0.8 m, at most 4 times.
-    With the arm out of its stowed pose and the target not in view, it first backs off 0.5 m: a
-    turn in place sweeps the arm through what is in front of the hull.
+    With the arm out of its stowed pose and the target not in view, it first backs off 0.5 m (a
+    turn in place sweeps the arm through what is in front of the hull) and, holding nothing, stows
+    the arm (at the grasp pose the jaws hide the floor ahead from the front camera).
     ok with data["position"] when found; reason "timeout" after `timeout` s of sim time, "workspace
     limit" when the next step would leave the workspace."""
     _finite("search_for_target", timeout, turn_step_deg, leg_m, speed, explore_m, glance_deg)
@@ -639,6 +643,9 @@ class RobotAPI(ManipulationAPI):
         self.move_relative(forward=-CLEAR_BACK_M, speed=speed, timeout=min(left(), 20.0))
       except RobotAPIError:  # the workspace's edge behind: search from here
         pass
+      if not self._holding() and left() > 0:
+        q = [float(v) for v in ARM_STOW_Q]
+        self._run("search_for_target/stow", {}, {"arm_q": q}, st.ARM, min(left(), 15.0))
     yaw0 = math.degrees(self._yaw())
     if altitude is not None:
       hit = found()
@@ -1198,6 +1205,10 @@ class RobotAPI(ManipulationAPI):
     if q.size != len(ARM_STOW_Q):
       return False
     return bool(np.max(np.abs(q - ARM_STOW_Q)) > ARM_OUT_RAD)
+
+  def _holding(self) -> bool:
+    """The gripper holds an object (False on a backend without the physics to tell)."""
+    return getattr(self._b, "world", None) is not None and bool(self._gripper()["holding"])
 
   def _cue_bearing(self) -> float | None:
     """The target's quality.cue_bearing_deg (perception: its colour seen too small), or None."""

@@ -311,25 +311,42 @@ def test_search_stops_closing_in_after_its_cue_steps():
 
 
 class ArmOutBackend(KinematicBackend):
-  """The kinematic vehicle with the arm at its grasp pose (scene.ARM_HOME), not stowed."""
+  """The kinematic vehicle with the arm at its grasp pose (scene.ARM_HOME), not stowed; an arm
+  command moves it at once and is logged in arm_posts (with the track length at the time)."""
 
-  def state(self, env):
+  def __init__(self, *a, **k):
     from aquacap_mjx.sim import scene
 
-    return {**super().state(env), "arm_q": np.array([scene.ARM_HOME[j] for j in st.ARM_JOINTS])}
+    super().__init__(*a, **k)
+    self.arm_q = np.array([scene.ARM_HOME[j] for j in st.ARM_JOINTS])
+    self.arm_posts: list[tuple[int, np.ndarray]] = []
+
+  def post(self, env, setpoints, kind, **kw):
+    if "arm_q" in setpoints:
+      self.arm_q = np.asarray(setpoints["arm_q"], np.float64)
+      self.arm_posts.append((len(self.track), self.arm_q.copy()))
+    return super().post(env, setpoints, kind, **kw)
+
+  def state(self, env):
+    return {**super().state(env), "arm_q": self.arm_q.copy()}
 
 
-def test_search_with_the_arm_out_backs_off_before_turning():
+def test_search_with_the_arm_out_backs_off_and_stows_it_before_turning():
   # After a grasp that closed on nothing the jaws are beside the target: the first motion is
-  # straight back at the same depth (no turn), then the search turns in place as usual.
+  # straight back at the same depth (no turn), then the arm is stowed, then the search turns.
   b = ArmOutBackend([0.0, 0.0, 2.0], yaw_deg=90.0)
   robot = api_lib.RobotAPI(b, 0, ConeSource(b, [0.0, -6.0, 2.0], see_m=8.0))
   r = robot.search_for_target("target", timeout=120.0)
   assert r.ok, r
-  (p0, y0), (_, y1) = b.track[0], b.track[1]
+  (p0, y0), (_, y2) = b.track[0], b.track[2]  # track[1]: the arm's stow
   want = [0.0, -api_lib.CLEAR_BACK_M, 2.0]
   assert p0 == pytest.approx(want, abs=1e-9) and math.degrees(y0) == pytest.approx(90.0)
-  assert math.degrees(y1) != pytest.approx(90.0)  # then it turned
+  assert math.degrees(y2) != pytest.approx(90.0)  # then it turned
+  # Holding nothing, it stowed the arm after backing off (before the turn).
+  from aquacap_mjx.sim import scene
+
+  assert [k for k, _ in b.arm_posts] == [1]
+  np.testing.assert_allclose(b.arm_posts[0][1], [scene.ARM_STOW[j] for j in st.ARM_JOINTS])
   # Stowed (the plain backend has no arm), the search starts turning at once.
   b2 = KinematicBackend([0.0, 0.0, 2.0], yaw_deg=90.0)
   api_lib.RobotAPI(b2, 0, ConeSource(b2, [0.0, -6.0, 2.0], see_m=8.0)).search_for_target("t")
