@@ -249,9 +249,12 @@ class Perception:
       out["range_m"], out["bearing_deg"] = round(rng, 3), round(brg, 2)
     elif not visible and det.cue_px is not None:
       # Too small to be the target from here: the bearing of its colour, a place to look closer.
-      ray = t_wf[:3, :3] @ np.linalg.solve(np.asarray(f.K_front, np.float64), [*det.cue_px, 1.0])
-      brg = _wrap_deg(math.degrees(math.atan2(ray[1], ray[0]) - self._heading(vehicle, t_wf)))
+      ray = np.linalg.solve(np.asarray(f.K_front, np.float64), [*det.cue_px, 1.0])  # z = 1
+      ray_w = t_wf[:3, :3] @ ray
+      brg = _wrap_deg(math.degrees(math.atan2(ray_w[1], ray_w[0]) - self._heading(vehicle, t_wf)))
       out["quality"]["cue_bearing_deg"] = round(brg, 2)
+      if det.cue_depth_m is not None:  # range from the front camera along that ray
+        out["quality"]["cue_range_m"] = round(float(det.cue_depth_m * np.linalg.norm(ray)), 3)
     internals["front_position"] = front_pos
     internals["seed_px"] = seed_px if seed_ok else None
     return out, internals

@@ -193,6 +193,7 @@ class Detection:
   # "too_small": (u, v) centroid of the largest clump of the colour (too small to be the target
   # at this range, a cue of where to look closer); None otherwise.
   cue_px: tuple[float, float] | None = None
+  cue_depth_m: float | None = None  # its median front depth (z), when it has depth returns
 
   def to_json(self) -> dict[str, Any]:
     b = self.blob
@@ -287,11 +288,12 @@ def detect(
     if vis < float(_turbidity_config()["min_visibility_m"]):
       return Detection(False, "too_turbid", 0.0, candidates=0, contrast=contrast, visibility_m=vis)
     # Pixels of the colour that form no blob large enough: something is there but too small.
-    cue = max(blobs, key=lambda b: b.area).centroid if blobs else raw_cue
+    cue_blob = max(blobs, key=lambda b: b.area) if blobs else None
+    cue = cue_blob.centroid if cue_blob is not None else raw_cue
     if blobs or raw_px >= _MIN_RAW_PX:
       return Detection(
         False, "too_small", 0.0, candidates=len(blobs), contrast=contrast, visibility_m=vis,
-        cue_px=cue,
+        cue_px=cue, cue_depth_m=cue_blob.depth_m if cue_blob is not None else None,
       )  # fmt: skip
     return Detection(
       False, "not_in_view", 0.0, candidates=len(blobs), contrast=contrast, visibility_m=vis

@@ -251,6 +251,10 @@ def _finite(name: str, *vals: float) -> None:
 # CUE_STEPS times per search (the red cube, 6 cm, is identified from about 1 m in 3C water).
 CUE_STEPS = 4
 CUE_STEP_M = 0.8
+# ... and stops closing in CUE_STANDOFF_M short of the colour's range (quality.cue_range_m, from
+# the front depth) when known: four blind steps from 1.4 m flew over a standing pipe1 in the
+# Shallow scene and lost it.
+CUE_STANDOFF_M = 1.0
 # search_for_target with the arm out of its stowed pose (scene.ARM_STOW; e.g. after a grasp that
 # closed on nothing, the jaws beside the target): back off first, since a turn in place sweeps the
 # arm 0.5-0.6 m ahead of the hull through whatever is there (a standing target, 15-25 cm tall, was
@@ -394,7 +398,8 @@ class RobotAPI(ManipulationAPI):
     that provides them, camera status, the task's target (visible, confidence, range_m,
     bearing_deg (+ = right of the heading), position, axis, quality, source; quality.reason
     says why it is not visible, and quality.cue_bearing_deg, when present, is the bearing of its
-    colour seen too small to identify) and landmarks (visible, range_m, bearing_deg, position).
+    colour seen too small to identify, cue_range_m its range from the front depth) and landmarks
+    (visible, range_m, bearing_deg, position).
     Takes no sim time."""
     obs_fn = getattr(self._est, "observation", None)
     if obs_fn is not None:
@@ -547,7 +552,8 @@ class RobotAPI(ManipulationAPI):
     vehicle.altitude_m, from the front depth; skipped while the floor is not in view) and search at
     that depth: a target lying on the floor is seen only within a few metres in turbid water.
     Wherever it looks, a target whose colour is seen but too small to identify (the observation's
-    target.quality.cue_bearing_deg) is faced and approached in steps of 0.8 m, at most 4 times.
+    target.quality.cue_bearing_deg) is faced and approached in steps of 0.8 m, at most 4 times,
+    stopping 1 m short of its range (quality.cue_range_m) when that is known.
     With the arm out of its stowed pose and the target not in view, it first backs off 0.5 m (a
     turn in place sweeps the arm through what is in front of the hull) and, holding nothing, stows
     the arm (at the grasp pose the jaws hide the floor ahead from the front camera).
@@ -600,16 +606,19 @@ class RobotAPI(ManipulationAPI):
       search: a small target in turbid water is identified only from nearer."""
       hit = seen()
       while hit is None and cue_steps[0] < CUE_STEPS and left() > 0:
-        cue = self._cue_bearing()
+        cue, cue_range = self._cue()
         if cue is None:
+          return None
+        step = CUE_STEP_M if cue_range is None else min(CUE_STEP_M, cue_range - CUE_STANDOFF_M)
+        if step < 0.1:  # as close as the cue allows: the next look is the search's own
           return None
         cue_steps[0] += 1
         heading = math.degrees(self._yaw()) + cue
         self.turn_to(heading, timeout=min(max(left(), 0.1), 20.0))
         hit = seen()
-        if hit is not None or left() <= 0 or self._clearance_or(30.0) < CUE_STEP_M + 1.0:
+        if hit is not None or left() <= 0 or self._clearance_or(30.0) < step + 1.0:
           return hit
-        p = ahead(heading, CUE_STEP_M)
+        p = ahead(heading, step)
         if p is None:
           return None
         self.move_to(*p, heading, speed, timeout=min(left(), 30.0), tolerance=0.2)
@@ -1210,14 +1219,19 @@ class RobotAPI(ManipulationAPI):
     """The gripper holds an object (False on a backend without the physics to tell)."""
     return getattr(self._b, "world", None) is not None and bool(self._gripper()["holding"])
 
-  def _cue_bearing(self) -> float | None:
-    """The target's quality.cue_bearing_deg (perception: its colour seen too small), or None."""
+  def _cue(self) -> tuple[float | None, float | None]:
+    """The target's quality.cue_bearing_deg and cue_range_m (perception: its colour seen too
+    small to identify), each None when absent."""
     obs_fn = getattr(self._est, "observation", None)
     if obs_fn is None:
-      return None
+      return None, None
     q = (obs_fn(self._env).get("target") or {}).get("quality") or {}
-    c = q.get("cue_bearing_deg")
-    return None if c is None or not math.isfinite(float(c)) else float(c)
+
+    def num(k: str) -> float | None:
+      v = q.get(k)
+      return None if v is None or not math.isfinite(float(v)) else float(v)
+
+    return num("cue_bearing_deg"), num("cue_range_m")
 
   def _clearance(self) -> float | None:
     """Free water ahead (m) from the observation (vehicle.clearance_m), or None without one."""

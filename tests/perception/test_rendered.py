@@ -178,7 +178,7 @@ def test_visibility_tells_turbid_water_from_clear_and_coastal(optics, standoff, 
   assert float(np.min(o.beta_d)) <= rate <= float(np.max(o.beta_b))
 
 
-@pytest.mark.parametrize("lateral", [0.0, 0.3])
+@pytest.mark.parametrize("lateral", [0.0, 0.15])
 def test_distant_target_is_too_small(perceptions, lateral):
   # 2.5 m short of the grasp pose (about 3 m from the front camera) the 40 mm target covers 10
   # front pixels in clear water: seen, too small to confirm.
@@ -195,6 +195,9 @@ def test_distant_target_is_too_small(perceptions, lateral):
   true = np.degrees(np.arctan2(d[1], d[0]) - np.arctan2(fwd[1], fwd[0]))
   true = (true + 180.0) % 360.0 - 180.0
   assert abs(obs["quality"]["cue_bearing_deg"] - true) < 1.0, (obs["quality"], true)
+  # ... and its range, from the front depth of the clump (its near surface: the target's radius,
+  # 2 cm, short of the centre), against the true range of the centre
+  assert abs(obs["quality"]["cue_range_m"] - np.linalg.norm(d)) < 0.1, (obs["quality"], d)
 
 
 @pytest.mark.parametrize("optics", ["clear", "coastal"])

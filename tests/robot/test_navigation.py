@@ -266,9 +266,9 @@ class SmallTargetSource(ConeSource):
   """A target identified only within `see_m`; from there to `cue_m` its colour is seen too small
   to identify, and the observation carries that colour's bearing (quality.cue_bearing_deg)."""
 
-  def __init__(self, backend, target, see_m: float = 1.0, cue_m: float = 3.0) -> None:
+  def __init__(self, backend, target, see_m=1.0, cue_m=3.0, with_range=False) -> None:
     super().__init__(backend, target, see_m)
-    self.cue_m = cue_m
+    self.cue_m, self.with_range = cue_m, with_range
 
   def _bearing(self) -> tuple[float, float]:
     d = self.p - self.b.pos
@@ -279,7 +279,10 @@ class SmallTargetSource(ConeSource):
     obs = super().observation(env)
     brg, dist = self._bearing()
     cue = round(brg, 2) if abs(brg) <= 40.0 and self.see_m < dist <= self.cue_m else None
-    obs["target"] = {"visible": False, "quality": {"reason": "too_small", "cue_bearing_deg": cue}}
+    q = {"reason": "too_small", "cue_bearing_deg": cue}
+    if cue is not None and self.with_range:
+      q["cue_range_m"] = round(dist, 3)
+    obs["target"] = {"visible": False, "quality": q}
     return obs
 
 
@@ -308,6 +311,18 @@ def test_search_stops_closing_in_after_its_cue_steps():
   reach = api_lib.CUE_STEPS * api_lib.CUE_STEP_M
   assert max(xs) == pytest.approx(reach, abs=1e-6)  # it closed in first, no further
   assert xs.index(max(xs)) < 2 * api_lib.CUE_STEPS  # a turn and a step per approach
+
+
+def test_search_closes_in_no_nearer_than_the_standoff_from_the_cue_range():
+  # A target 1.4 m ahead that is never identified, its colour's range known: one step of 0.4 m
+  # brings the vehicle to 1 m (CUE_STANDOFF_M), and the approach ends there (no flying over it).
+  b = KinematicBackend([0.0, 0.0, 2.0], yaw_deg=0.0)
+  src = SmallTargetSource(b, [1.4, 0.0, 2.0], see_m=0.0, with_range=True)
+  robot = api_lib.RobotAPI(b, 0, src)
+  robot.search_for_target("target", timeout=20.0, speed=0.5)
+  first_moves = [p for p, _ in b.track[:4] if abs(p[0]) > 1e-9]
+  assert first_moves and first_moves[0][0] == pytest.approx(1.4 - api_lib.CUE_STANDOFF_M, abs=1e-3)
+  assert max(p[0] for p, _ in b.track[:4]) <= 1.4 - api_lib.CUE_STANDOFF_M + 1e-3
 
 
 class ArmOutBackend(KinematicBackend):
