@@ -242,13 +242,10 @@ def _finite(name: str, *vals: float) -> None:
       raise RobotAPIError(f"{name} must be finite numbers, got {vals!r}")
 
 
-# inspect_pipe (ours): the map's cell (the perception trace's 0.5 m), tries per cell, the cone a
-# cell must be in (inside the 30-degree grading cone of tasks/grading.py) and the margin on the
-# flank-facing limit (a flank 60 deg round from the crown faces a camera off the axis by less than
-# asin(tan(depression) / tan(60 deg))).
 # search_for_target: a target whose colour is seen but too small to identify (perception's
 # quality.cue_bearing_deg) is approached in steps of CUE_STEP_M toward that bearing, at most
-# CUE_STEPS times per search (the red cube, 6 cm, is identified from about 1 m in 3C water).
+# CUE_STEPS times per search (from the smoke transfer's start the red cylinder, 1.6 m away in the
+# Shallow scene's 3C water, read too small and the search never identified it).
 CUE_STEPS = 4
 CUE_STEP_M = 0.8
 # ... and stops closing in CUE_STANDOFF_M short of the colour's range (quality.cue_range_m, from
@@ -267,6 +264,10 @@ CUE_STANDOFF_M = 1.0
 CLEAR_BACK_M = 0.5
 ARM_OUT_RAD = 0.15
 ARM_STOW_Q = np.array([scene_lib.ARM_STOW[j] for j in st.ARM_JOINTS])
+# inspect_pipe (ours): the map's cell (the perception trace's 0.5 m), tries per cell, the cone a
+# cell must be in (inside the 30-degree grading cone of tasks/grading.py) and the margin on the
+# flank-facing limit (a flank 60 deg round from the crown faces a camera off the axis by less than
+# asin(tan(depression) / tan(60 deg))).
 PIPE_CELL_M = 0.5
 PIPE_TRIES = 3
 PIPE_CONE_DEG = 27.0
