@@ -657,7 +657,7 @@ class MjxBatchBackend:
   def _tick_locked(self) -> None:
     with self._lock:
       active = jp.asarray(~self._paused)
-      armed = jp.asarray(self._armed)
+      armed = jp.asarray(self._armed) if self.ticks_per_call > 1 else None
       sp, cmds, task, ms = self.setpoints, self.commands, self.env_task, self.mstate
       ws, cs = self.wstate, self.cstate
     if self.ticks_per_call > 1:
