@@ -414,7 +414,12 @@ def main() -> int:
     default="1",
     help="comma-separated stepper ticks per jitted call; every batch size runs with each",
   )
-  p.add_argument("--budget-s", type=float, default=420.0, help="wall budget per run (each batch size x ticks per call)")
+  p.add_argument(
+    "--budget-s",
+    type=float,
+    default=420.0,
+    help="wall budget per run (each batch size x ticks per call)",
+  )
   p.add_argument("--keep", type=Path, help="keep the run folders here (default: a temp folder)")
   p.add_argument("--out", type=Path)
   p.add_argument(
