@@ -249,8 +249,8 @@ def _finite(name: str, *vals: float) -> None:
 CUE_STEPS = 4
 CUE_STEP_M = 0.8
 # ... and stops closing in CUE_STANDOFF_M short of the colour's range (quality.cue_range_m, from
-# the front depth) when known: four blind steps from 1.4 m flew over a standing pipe1 in the
-# Shallow scene and lost it.
+# the front depth) when known, so that blind steps cannot carry the vehicle over the target (a
+# search from 1.4 m flew over pipe1 in the Shallow scene; that those were cue steps is inferred).
 CUE_STANDOFF_M = 1.0
 # search_for_target with the arm out of its stowed pose (scene.ARM_STOW; e.g. after a grasp that
 # closed on nothing, the jaws beside the target): back off first, since a turn in place sweeps the
