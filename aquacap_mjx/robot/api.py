@@ -661,8 +661,7 @@ class RobotAPI(ManipulationAPI):
       hit = found()
       if hit is not None:
         return hit
-      obs_fn = getattr(self._est, "observation", None)
-      a = (obs_fn(self._env).get("vehicle") or {}).get("altitude_m") if obs_fn else None
+      a = self._obs_field("vehicle", "altitude_m")
       if a is not None and abs(float(a) - altitude) > 0.3:
         v = self._vehicle()
         lim = self.limits
@@ -1220,13 +1219,21 @@ class RobotAPI(ManipulationAPI):
     """The gripper holds an object (False on a backend without the physics to tell)."""
     return getattr(self._b, "world", None) is not None and bool(self._gripper()["holding"])
 
+  def _obs_field(self, *path: str) -> Any:
+    """The observation's field at path (e.g. "vehicle", "clearance_m"); None without an
+    observation or that field."""
+    obs_fn = getattr(self._est, "observation", None)
+    v = obs_fn(self._env) if obs_fn is not None else None
+    for k in path:
+      if not isinstance(v, Mapping):
+        return None
+      v = v.get(k)
+    return v
+
   def _cue(self) -> tuple[float | None, float | None]:
     """The target's quality.cue_bearing_deg and cue_range_m (perception: its colour seen too
     small to identify), each None when absent."""
-    obs_fn = getattr(self._est, "observation", None)
-    if obs_fn is None:
-      return None, None
-    q = (obs_fn(self._env).get("target") or {}).get("quality") or {}
+    q = self._obs_field("target", "quality") or {}
 
     def num(k: str) -> float | None:
       v = q.get(k)
@@ -1236,10 +1243,7 @@ class RobotAPI(ManipulationAPI):
 
   def _clearance(self) -> float | None:
     """Free water ahead (m) from the observation (vehicle.clearance_m), or None without one."""
-    obs_fn = getattr(self._est, "observation", None)
-    if obs_fn is None:
-      return None
-    c = (obs_fn(self._env).get("vehicle") or {}).get("clearance_m")
+    c = self._obs_field("vehicle", "clearance_m")
     return None if c is None else float(c)
 
   def _clearance_or(self, default: float) -> float:
