@@ -253,6 +253,10 @@ class Perception:
       ray_w = t_wf[:3, :3] @ ray
       brg = _wrap_deg(math.degrees(math.atan2(ray_w[1], ray_w[0]) - self._heading(vehicle, t_wf)))
       out["quality"]["cue_bearing_deg"] = round(brg, 2)
+      # ... and its elevation (deg, + = above the horizontal): a cue low in the view is lost by
+      # closing in at the same depth.
+      elev = math.degrees(math.atan2(-ray_w[2], math.hypot(ray_w[0], ray_w[1])))  # NED: z down
+      out["quality"]["cue_elevation_deg"] = round(elev, 2)
       if det.cue_depth_m is not None:  # range from the front camera along that ray
         out["quality"]["cue_range_m"] = round(float(det.cue_depth_m * np.linalg.norm(ray)), 3)
     internals["front_position"] = front_pos

@@ -245,13 +245,26 @@ def _finite(name: str, *vals: float) -> None:
 # search_for_target: a target whose colour is seen but too small to identify (perception's
 # quality.cue_bearing_deg) is approached in steps of CUE_STEP_M toward that bearing, at most
 # CUE_STEPS times per search (from the smoke transfer's start the red cylinder, 1.6 m away in the
-# Shallow scene's 3C water, read too small and the search never identified it).
-CUE_STEPS = 4
-CUE_STEP_M = 0.8
+# Shallow scene's 3C water, read too small and the search never identified it). The steps are short
+# because the range a small target is identified from is a narrow band there: rendered at the
+# start depth of pick_pipe0_shallow (front camera 0.6 m above the floor), the lying pipe reads
+# too_small at 1.4 m, is identified from 1.3 m to 1.1 m and is below the view at 1.0 m; the
+# standing pipe1 is identified only at about 1.0 m. One 0.8 m step (the first value) flew from the
+# one side of that band to the other.
+CUE_STEPS = 8
+CUE_STEP_M = 0.3
 # ... and stops closing in CUE_STANDOFF_M short of the colour's range (quality.cue_range_m, from
-# the front depth) when known, so that blind steps cannot carry the vehicle over the target (a
-# search from 1.4 m flew over pipe1 in the Shallow scene; that those were cue steps is inferred).
+# the front depth) when known, so that the steps cannot carry the vehicle over the target.
 CUE_STANDOFF_M = 1.0
+# ... and, when the colour lies more than CUE_LOW_DEG below the horizontal
+# (quality.cue_elevation_deg), also descends by CUE_DESCENT_M per step, down to CUE_MIN_ALTITUDE_M
+# above the floor (vehicle.altitude_m): the front camera sees down to about 28 deg below the
+# horizontal above the arm (half its 64 deg vertical field, less the jaws at the bottom of the
+# image), so closing in at the same depth puts a target on the floor below the view (rendered: the
+# lying pipe is seen from 0.8 m once 0.3 m lower, and pipe1 from 0.8 m once 0.15 m lower).
+CUE_LOW_DEG = 18.0
+CUE_DESCENT_M = 0.15
+CUE_MIN_ALTITUDE_M = 0.35
 # search_for_target with the arm out of its stowed pose (scene.ARM_STOW; e.g. after a grasp that
 # closed on nothing, the jaws beside the target): back off first, since a turn in place sweeps the
 # arm 0.5-0.6 m ahead of the hull through whatever is there (a standing target, 15-25 cm tall, was
@@ -399,7 +412,8 @@ class RobotAPI(ManipulationAPI):
     that provides them, camera status, the task's target (visible, confidence, range_m,
     bearing_deg (+ = right of the heading), position, axis, quality, source; quality.reason
     says why it is not visible, and quality.cue_bearing_deg, when present, is the bearing of its
-    colour seen too small to identify, cue_range_m its range from the front depth) and landmarks
+    colour seen too small to identify, cue_range_m its range from the front depth and
+    cue_elevation_deg its angle above (+) or below the horizontal) and landmarks
     (visible, range_m, bearing_deg, position).
     Takes no sim time."""
     obs_fn = getattr(self._est, "observation", None)
@@ -540,12 +554,14 @@ class RobotAPI(ManipulationAPI):
     explore_m: float = 3.0,
     glance_deg: float = 30.0,
     altitude: float | None = None,
+    look_m: float = 0.3,
   ) -> Result:
     """Searches until the estimate source reports `name` visible. First turns in place in
     `turn_step_deg` steps (one full turn), noting the free water ahead at each heading (the
     observation's vehicle.clearance_m, from the front depth). Then, where clearance is known, it
     explores: flies steps of explore_m toward the heading with the most free water, at the current
-    depth and facing along it, and after each step looks glance_deg to either side; when the water
+    depth and facing along it, looking ahead every look_m on the way and after each step glance_deg
+    to either side; when the water
     ahead is under 2 explore_m (a wall) it turns in place again and takes the most open heading that
     does not lead back. Without clearance it flies an expanding square instead (legs of leg_m, leg_m,
     2 leg_m, 2 leg_m, ... metres, facing along each leg), checking after every step of at most leg_m.
@@ -553,14 +569,17 @@ class RobotAPI(ManipulationAPI):
     vehicle.altitude_m, from the front depth; skipped while the floor is not in view) and search at
     that depth: a target lying on the floor is seen only within a few metres in turbid water.
     Wherever it looks, a target whose colour is seen but too small to identify (the observation's
-    target.quality.cue_bearing_deg) is faced and approached in steps of 0.8 m, at most 4 times,
-    stopping 1 m short of its range (quality.cue_range_m) when that is known.
+    target.quality.cue_bearing_deg) is faced and approached in steps of 0.3 m, at most 8 times,
+    stopping 1 m short of its range (quality.cue_range_m) when that is known; a colour more than
+    18 deg below the horizontal (quality.cue_elevation_deg) is approached 0.15 m lower at each
+    step, down to 0.35 m above the floor (vehicle.altitude_m), to keep it in view.
     With the arm out of its stowed pose and the target not in view, it first backs off 0.5 m (a
     turn in place sweeps the arm through what is in front of the hull) and, holding nothing, stows
     the arm (at the grasp pose the jaws hide the floor ahead from the front camera).
     ok with data["position"] when found; reason "timeout" after `timeout` s of sim time, "workspace
     limit" when the next step would leave the workspace."""
     _finite("search_for_target", timeout, turn_step_deg, leg_m, speed, explore_m, glance_deg)
+    _finite("search_for_target", look_m)
     if self._est is None:
       raise RobotAPIError("no estimate source is configured")
     if not 0 < timeout <= 900.0:
@@ -573,6 +592,8 @@ class RobotAPI(ManipulationAPI):
       raise RobotAPIError("explore_m must be within 0.5..10 m")
     if not 0.0 <= glance_deg <= 90.0:
       raise RobotAPIError("glance_deg must be within 0..90")
+    if not 0.1 <= look_m <= 10.0:
+      raise RobotAPIError("look_m must be within 0.1..10 m")
     if altitude is not None:
       _finite("altitude", altitude)
       if not 0.5 <= altitude <= 20.0:
@@ -607,22 +628,34 @@ class RobotAPI(ManipulationAPI):
       search: a small target in turbid water is identified only from nearer."""
       hit = seen()
       while hit is None and cue_steps[0] < CUE_STEPS and left() > 0:
-        cue, cue_range = self._cue()
+        cue, cue_range, cue_elev = self._cue()
         if cue is None:
           return None
         step = CUE_STEP_M if cue_range is None else min(CUE_STEP_M, cue_range - CUE_STANDOFF_M)
-        if step < 0.1:  # as close as the cue allows: the next look is the search's own
-          return None
+        down = 0.0
+        if cue_elev is not None and cue_elev < -CUE_LOW_DEG:
+          a = self._obs_field("vehicle", "altitude_m")
+          if a is not None:
+            down = min(CUE_DESCENT_M, max(0.0, float(a) - CUE_MIN_ALTITUDE_M))
+        if step < 0.1:
+          if down < 0.05:  # as close as the cue allows: the search looks on
+            return None
+          step = 0.0
         cue_steps[0] += 1
         heading = math.degrees(self._yaw()) + cue
         self.turn_to(heading, timeout=min(max(left(), 0.1), 20.0))
         hit = seen()
-        if hit is not None or left() <= 0 or self._clearance_or(30.0) < step + 1.0:
+        if hit is not None or left() <= 0:
           return hit
+        if step and self._clearance_or(30.0) < step + 1.0:  # something solid just ahead
+          if down < 0.05:
+            return hit
+          step = 0.0
         p = ahead(heading, step)
         if p is None:
           return None
-        self.move_to(*p, heading, speed, timeout=min(left(), 30.0), tolerance=0.2)
+        z = _inside_depth(self.limits, p[2] + down)
+        self.move_to(p[0], p[1], z, heading, speed, timeout=min(left(), 30.0), tolerance=0.1)
         hit = seen()
       return hit
 
@@ -689,7 +722,26 @@ class RobotAPI(ManipulationAPI):
           p = ahead(heading, explore_m)
           if p is None:
             return self._summary("search_for_target", args, False, "workspace limit", t0)
-          self.move_to(*p, heading, speed, timeout=min(left(), 60.0), tolerance=0.3)
+          # Looks ahead every look_m on the way (a small target is identified only within about
+          # 1 m in turbid water: a 3 m step flew over the Shallow pipes unseen).
+          v0, n_looks = self._vehicle(), max(1, int(math.ceil(explore_m / look_m - 1e-9)))
+          moved = cue_steps[0]
+          for k in range(1, n_looks + 1):
+            q = [float(v0[i] + k / n_looks * (p[i] - v0[i])) for i in range(2)]
+            last = k == n_looks
+            self.move_to(
+              q[0], q[1], p[2], heading, speed, timeout=min(max(left(), 0.1), 60.0),
+              tolerance=0.3 if last else 0.15,
+            )  # fmt: skip
+            if last or left() <= 0:
+              break
+            hit = found()
+            if hit is not None:
+              return hit
+            if cue_steps[0] != moved:  # closed in on a cue: the leg starts again from here
+              break
+          if k != n_looks:
+            continue
           for g in (0.0, glance_deg, -glance_deg) if glance_deg > 0 else (0.0,):
             if g and left() > 0:
               self.turn_to(heading + g, timeout=min(left(), 20.0))
@@ -1230,16 +1282,16 @@ class RobotAPI(ManipulationAPI):
       v = v.get(k)
     return v
 
-  def _cue(self) -> tuple[float | None, float | None]:
-    """The target's quality.cue_bearing_deg and cue_range_m (perception: its colour seen too
-    small to identify), each None when absent."""
+  def _cue(self) -> tuple[float | None, float | None, float | None]:
+    """The target's quality.cue_bearing_deg, cue_range_m and cue_elevation_deg (perception: its
+    colour seen too small to identify), each None when absent."""
     q = self._obs_field("target", "quality") or {}
 
     def num(k: str) -> float | None:
       v = q.get(k)
       return None if v is None or not math.isfinite(float(v)) else float(v)
 
-    return num("cue_bearing_deg"), num("cue_range_m")
+    return num("cue_bearing_deg"), num("cue_range_m"), num("cue_elevation_deg")
 
   def _clearance(self) -> float | None:
     """Free water ahead (m) from the observation (vehicle.clearance_m), or None without one."""

@@ -195,6 +195,9 @@ def test_distant_target_is_too_small(perceptions, lateral):
   true = np.degrees(np.arctan2(d[1], d[0]) - np.arctan2(fwd[1], fwd[0]))
   true = (true + 180.0) % 360.0 - 180.0
   assert abs(obs["quality"]["cue_bearing_deg"] - true) < 1.0, (obs["quality"], true)
+  # ... its elevation (NED: z down, so up is -z) against the true one of the target's centre
+  elev = np.degrees(np.arctan2(-d[2], np.hypot(d[0], d[1])))
+  assert abs(obs["quality"]["cue_elevation_deg"] - elev) < 1.5, (obs["quality"], elev)
   # ... and its range, from the front depth of the clump (its near surface: the target's radius,
   # 2 cm, short of the centre), against the true range of the centre
   assert abs(obs["quality"]["cue_range_m"] - np.linalg.norm(d)) < 0.1, (obs["quality"], d)

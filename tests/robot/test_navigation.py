@@ -288,7 +288,7 @@ class SmallTargetSource(ConeSource):
 
 def test_search_closes_in_on_a_target_seen_too_small():
   # 2.4 m away, 30 deg right of the heading: too small to identify from there. The search faces
-  # the colour's bearing and closes in 0.8 m at a time until the target is identified (1 m).
+  # the colour's bearing and closes in CUE_STEP_M at a time until the target is identified (1 m).
   start = np.array([0.0, 0.0, 2.0])
   tgt = start + 2.4 * np.array([math.cos(math.radians(30)), math.sin(math.radians(30)), 0.0])
   b = KinematicBackend(start, yaw_deg=0.0)
@@ -296,7 +296,8 @@ def test_search_closes_in_on_a_target_seen_too_small():
   r = robot.search_for_target("target", timeout=120.0, speed=0.5)
   assert r.ok and r.reason == "found", r
   assert np.linalg.norm(b.pos[:2] - tgt[:2]) <= 1.0
-  assert b.path == pytest.approx(2 * api_lib.CUE_STEP_M, abs=1e-6)  # two steps straight at it
+  steps = math.ceil((2.4 - 1.0) / api_lib.CUE_STEP_M - 1e-9)  # the steps straight at it
+  assert b.path == pytest.approx(steps * api_lib.CUE_STEP_M, abs=1e-6)
   assert math.degrees(b.yaw) == pytest.approx(30.0, abs=1e-6)
 
 
@@ -314,15 +315,108 @@ def test_search_stops_closing_in_after_its_cue_steps():
 
 
 def test_search_closes_in_no_nearer_than_the_standoff_from_the_cue_range():
-  # A target 1.4 m ahead that is never identified, its colour's range known: one step of 0.4 m
-  # brings the vehicle to 1 m (CUE_STANDOFF_M), and the approach ends there (no flying over it).
+  # A target 1.4 m ahead that is never identified, its colour's range known: steps of at most
+  # CUE_STEP_M bring the vehicle to 1 m (CUE_STANDOFF_M), and the approach ends there, before the
+  # search turns in place (no flying over it).
   b = KinematicBackend([0.0, 0.0, 2.0], yaw_deg=0.0)
   src = SmallTargetSource(b, [1.4, 0.0, 2.0], see_m=0.0, with_range=True)
   robot = api_lib.RobotAPI(b, 0, src)
   robot.search_for_target("target", timeout=20.0, speed=0.5)
-  first_moves = [p for p, _ in b.track[:4] if abs(p[0]) > 1e-9]
-  assert first_moves and first_moves[0][0] == pytest.approx(1.4 - api_lib.CUE_STANDOFF_M, abs=1e-3)
-  assert max(p[0] for p, _ in b.track[:4]) <= 1.4 - api_lib.CUE_STANDOFF_M + 1e-3
+  turned = next(i for i, (_, y) in enumerate(b.track) if abs(y) > 1e-6)
+  xs = [p[0] for p, _ in b.track[:turned]]
+  assert max(xs) == pytest.approx(1.4 - api_lib.CUE_STANDOFF_M, abs=1e-3)
+  assert all(np.diff(xs) <= api_lib.CUE_STEP_M + 1e-9)
+
+
+class BandSource(ConeSource):
+  """A small target identified only from `near_m` to `see_m` away (nearer, it is under the view)
+  and never cued: nothing of it shows from farther."""
+
+  def __init__(self, backend, target, near_m=0.7, see_m=1.0) -> None:
+    super().__init__(backend, target, see_m)
+    self.near_m = near_m
+
+  def estimate(self, env, target):
+    e = super().estimate(env, target)
+    if e.visible and float(np.linalg.norm((self.p - self.b.pos)[:2])) < self.near_m:
+      return api_lib.TargetEstimate(False, None, None, 0.0, self.name)
+    return e
+
+
+def test_search_looks_on_the_way_at_a_target_identified_only_nearby():
+  # 1.6 m ahead, identified only from 0.7-1.0 m: an explore step of 3 m would carry the vehicle
+  # from one side of that band to the other unseen; looking every look_m on the way finds it.
+  b = KinematicBackend([-8.0, 0.0, 2.0], yaw_deg=0.0)  # the most open heading is straight ahead
+  robot = api_lib.RobotAPI(b, 0, BandSource(b, [-6.4, 0.0, 2.0]))
+  r = robot.search_for_target("target", timeout=120.0, explore_m=3.0, look_m=0.3)
+  assert r.ok and r.reason == "found", r
+  assert 0.7 <= np.linalg.norm(b.pos[:2] - [-6.4, 0.0]) <= 1.0
+  with pytest.raises(api_lib.RobotAPIError):
+    robot.search_for_target("target", look_m=0.0)
+
+
+class FloorTargetSource:
+  """A small target on the floor (z = floor) seen by a front camera whose view reaches 28 deg
+  below the horizontal: identified within `see_m`, its colour cued (bearing, elevation) out to
+  `cue_m`; the observation carries the camera's altitude above the floor."""
+
+  name = "test"
+
+  def __init__(self, backend, target, floor, see_m=1.0, cue_m=3.0) -> None:
+    self.b, self.p, self.floor = backend, np.asarray(target, np.float64), floor
+    self.see_m, self.cue_m = see_m, cue_m
+    self.alts: list[float] = []
+
+  def _view(self) -> tuple[float, float, float]:
+    d = self.p - self.b.pos
+    brg = math.degrees(math.atan2(d[1], d[0]) - self.b.yaw)
+    dist = float(np.linalg.norm(d[:2]))
+    return (brg + 180.0) % 360.0 - 180.0, dist, -math.degrees(math.atan2(d[2], dist))
+
+  def estimate(self, env, target):
+    brg, dist, elev = self._view()
+    vis = abs(brg) <= 40.0 and elev >= -28.0 and dist <= self.see_m
+    return api_lib.TargetEstimate(vis, self.p.copy() if vis else None, None, 1.0, self.name)
+
+  def observation(self, env):
+    brg, dist, elev = self._view()
+    alt = self.floor - float(self.b.pos[2])
+    self.alts.append(alt)
+    q = {"reason": "too_small"}
+    if abs(brg) <= 40.0 and elev >= -28.0 and self.see_m < dist <= self.cue_m:
+      q.update(cue_bearing_deg=round(brg, 2), cue_elevation_deg=round(elev, 2))
+    return {
+      "vehicle": {"clearance_m": 30.0, "altitude_m": round(alt, 3)},
+      "target": {"visible": False, "quality": q},
+    }
+
+
+def test_search_descends_toward_a_cue_low_in_the_view():
+  # A target on the floor 1.4 m ahead, the camera 0.6 m above the floor: its colour shows 23 deg
+  # below the horizontal. Closing in at that depth would put it below the view (37 deg down at
+  # 0.8 m); the cue steps descend CUE_DESCENT_M each, to no lower than CUE_MIN_ALTITUDE_M, and it
+  # is identified.
+  b = KinematicBackend([0.0, 0.0, 2.4], yaw_deg=0.0)
+  src = FloorTargetSource(b, [1.4, 0.0, 3.0], floor=3.0, see_m=1.0)
+  r = api_lib.RobotAPI(b, 0, src).search_for_target("target", timeout=60.0, speed=0.5)
+  assert r.ok and r.reason == "found", r
+  assert len(b.track) <= 4  # no turn in place: a turn and a step per cue
+  assert 3.0 - b.pos[2] == pytest.approx(api_lib.CUE_MIN_ALTITUDE_M, abs=1e-6)
+  assert min(src.alts) >= api_lib.CUE_MIN_ALTITUDE_M - 1e-6
+  zs = [p[2] for p, _ in b.track]
+  assert all(0.0 <= dz <= api_lib.CUE_DESCENT_M + 1e-9 for dz in np.diff([2.4, *zs]))
+
+  # The same search without the descent (cue elevation withheld) loses it below the view.
+  class NoElevation(FloorTargetSource):
+    def observation(self, env):
+      obs = super().observation(env)
+      obs["target"]["quality"].pop("cue_elevation_deg", None)
+      return obs
+
+  b = KinematicBackend([0.0, 0.0, 2.4], yaw_deg=0.0)
+  src = NoElevation(b, [1.4, 0.0, 3.0], floor=3.0, see_m=1.0)
+  r = api_lib.RobotAPI(b, 0, src).search_for_target("target", timeout=20.0, speed=0.5)
+  assert not r.ok
 
 
 class ArmOutBackend(KinematicBackend):
