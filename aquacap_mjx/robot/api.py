@@ -263,6 +263,11 @@ CUE_STANDOFF_M = 1.0
 # image), so closing in at the same depth puts a target on the floor below the view (rendered: the
 # lying pipe is seen from 0.8 m once 0.3 m lower, and pipe1 from 0.8 m once 0.15 m lower).
 CUE_LOW_DEG = 18.0
+# approach_target goes lower where its goal would show the target more than APPROACH_VIEW_DEG
+# below the horizontal (rendered: pick_pipe0_shallow's lying pipe, identified from 1.2 m, was lost
+# at the 0.8 m standoff 0.47 m above the floor, 29 deg down; the wrist camera does not pick its
+# colour out of 3C water there).
+APPROACH_VIEW_DEG = 26.0
 CUE_DESCENT_M = 0.15
 CUE_MIN_ALTITUDE_M = 0.35
 # search_for_target with the arm out of its stowed pose (scene.ARM_STOW; e.g. after a grasp that
@@ -528,7 +533,10 @@ class RobotAPI(ManipulationAPI):
   def approach_target(
     self, name: str = "target", standoff: float = 0.6, timeout: float = 90.0
   ) -> Result:
-    """Moves to `standoff` metres from the target at its depth, facing it. Fails if not visible."""
+    """Moves to `standoff` metres from the target (horizontally) at the vehicle's depth, facing
+    it; lower where that depth would show the target more than 26 deg below the horizontal (the
+    front camera sees down to about 28 deg), but not below 0.35 m above the floor
+    (vehicle.altitude_m; without it, at the vehicle's depth). Fails if not visible."""
     _finite("approach_target", standoff, timeout)
     if not 0.2 <= standoff <= 5.0:
       raise RobotAPIError("standoff must be within 0.2..5 m")
@@ -540,9 +548,12 @@ class RobotAPI(ManipulationAPI):
     dist = float(np.hypot(*d))
     heading = math.atan2(d[1], d[0]) if dist > 1e-6 else self._yaw()
     goal = p[:2] - standoff * np.array([math.cos(heading), math.sin(heading)])
-    return self.move_to(
-      float(goal[0]), float(goal[1]), float(v[2]), math.degrees(heading), 0.3, timeout
-    )
+    z = float(v[2])
+    drop = float(p[2]) - z - standoff * math.tan(math.radians(APPROACH_VIEW_DEG))
+    alt = self._obs_field("vehicle", "altitude_m")
+    if drop > 0 and alt is not None:
+      z = _inside_depth(self.limits, z + min(drop, max(float(alt) - CUE_MIN_ALTITUDE_M, 0.0)))
+    return self.move_to(float(goal[0]), float(goal[1]), z, math.degrees(heading), 0.3, timeout)
 
   def search_for_target(
     self,
@@ -561,9 +572,8 @@ class RobotAPI(ManipulationAPI):
     observation's vehicle.clearance_m, from the front depth). Then, where clearance is known, it
     explores: flies steps of explore_m toward the heading with the most free water, at the current
     depth and facing along it, looking ahead every look_m on the way and after each step glance_deg
-    to either side; when the water
-    ahead is under 2 explore_m (a wall) it turns in place again and takes the most open heading that
-    does not lead back. Without clearance it flies an expanding square instead (legs of leg_m, leg_m,
+    to either side; when the water ahead is under 2 explore_m (a wall) it turns in place again and
+    takes the most open heading that does not lead back. Without clearance it flies an expanding square instead (legs of leg_m, leg_m,
     2 leg_m, 2 leg_m, ... metres, facing along each leg), checking after every step of at most leg_m.
     altitude: first change depth to fly `altitude` m above the floor (the observation's
     vehicle.altitude_m, from the front depth; skipped while the floor is not in view) and search at

@@ -460,3 +460,27 @@ def test_search_with_the_arm_out_backs_off_and_stows_it_before_turning():
   b2 = KinematicBackend([0.0, 0.0, 2.0], yaw_deg=90.0)
   api_lib.RobotAPI(b2, 0, ConeSource(b2, [0.0, -6.0, 2.0], see_m=8.0)).search_for_target("t")
   assert b2.track[0][0] == pytest.approx([0.0, 0.0, 2.0])
+
+
+def test_approach_goes_lower_to_keep_a_floor_target_in_view():
+  # The pipe on the floor (centre 2.98 m deep) identified from 1.2 m, the camera 0.6 m above the
+  # floor: the 0.8 m standoff at that depth would show it 34 deg down, below the view. The approach
+  # ends 0.8 m short of it with the target at APPROACH_VIEW_DEG below the horizontal.
+  tgt = [1.2, 0.0, 2.98]
+  b = KinematicBackend([0.0, 0.0, 2.4], yaw_deg=0.0)
+  src = FloorTargetSource(b, tgt, floor=3.0, see_m=5.0)
+  r = api_lib.RobotAPI(b, 0, src).approach_target("target", standoff=0.8)
+  assert r.ok, r
+  assert b.pos[:2] == pytest.approx([0.4, 0.0], abs=1e-6)
+  down = math.degrees(math.atan2(tgt[2] - b.pos[2], 0.8))
+  assert down == pytest.approx(api_lib.APPROACH_VIEW_DEG, abs=1e-3)
+  assert src.estimate(0, "target").visible
+  # No lower than CUE_MIN_ALTITUDE_M above the floor: from 0.45 m up, 0.1 m of descent is left.
+  b = KinematicBackend([0.0, 0.0, 2.55], yaw_deg=0.0)
+  src = FloorTargetSource(b, [1.0, 0.0, 2.98], floor=3.0, see_m=5.0)
+  api_lib.RobotAPI(b, 0, src).approach_target("target", standoff=0.2)
+  assert 3.0 - b.pos[2] == pytest.approx(api_lib.CUE_MIN_ALTITUDE_M, abs=1e-6)
+  # A target level with the camera, or no altitude in the observation: at the vehicle's depth.
+  b = KinematicBackend([0.0, 0.0, 2.4], yaw_deg=0.0)
+  api_lib.RobotAPI(b, 0, ConeSource(b, [1.2, 0.0, 2.98], see_m=5.0)).approach_target("target")
+  assert b.pos[2] == pytest.approx(2.4)
