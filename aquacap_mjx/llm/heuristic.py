@@ -466,13 +466,27 @@ def _program(action: dict[str, Any], obs: dict[str, Any], sigs, cons, instructio
   elif name.startswith("transport_to_"):
     lm = name[len("transport_to_") :]
     p = (lms.get(lm) or {}).get("position")
+    standoff, carry = float(cons.get("standoff", 1.0)), float(cons.get("carry_height", 0.8))
     if p is None:
-      w.raw(f'assert False, "no position for the {lm}"')
+      # Not seen yet (the trial starts facing the target, the destination elsewhere): look for
+      # it, then fly there on its estimate, stopping as short and as high as below.
+      _search(w, lm, budget / 2.0)
+      if not w.call(
+        "navigate_to_target",
+        name=lm,
+        standoff=standoff,
+        height=carry,
+        leg_m=float(cons.get("leg_m", NAV_LEG_M)),
+        speed=float(cons.get("speed", 0.3)),
+        tolerance=0.3,
+        timeout=budget / 2.0,
+      ):
+        w.raw(f'assert False, "no position for the {lm}"')
     else:  # stop short of it, above and facing it, so the front camera keeps it in view
       dn, de = float(p[0]) - float(veh[0]), float(p[1]) - float(veh[1])
       dist = max(math.hypot(dn, de), 1e-3)
-      short = min(float(cons.get("standoff", 1.0)), dist)
-      z = max(0.3, float(p[2]) - float(cons.get("carry_height", 0.8)))
+      short = min(standoff, dist)
+      z = max(0.3, float(p[2]) - carry)
       w.call(
         "move_to",
         float(p[0]) - short * dn / dist,

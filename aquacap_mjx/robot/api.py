@@ -578,7 +578,8 @@ class RobotAPI(ManipulationAPI):
     altitude: first change depth to fly `altitude` m above the floor (the observation's
     vehicle.altitude_m, from the front depth; skipped while the floor is not in view) and search at
     that depth: a target lying on the floor is seen only within a few metres in turbid water.
-    Wherever it looks, a target whose colour is seen but too small to identify (the observation's
+    Wherever it looks, the task's target ("target"), when its colour is seen but too small to
+    identify (the observation's
     target.quality.cue_bearing_deg) is faced and approached in steps of 0.3 m, at most 8 times,
     stopping 1 m short of its range (quality.cue_range_m) when that is known; a colour more than
     18 deg below the horizontal (quality.cue_elevation_deg) is approached 0.15 m lower at each
@@ -637,7 +638,8 @@ class RobotAPI(ManipulationAPI):
       (quality.cue_bearing_deg), face it and close in by CUE_STEP_M, up to CUE_STEPS times in one
       search: a small target in turbid water is identified only from nearer."""
       hit = seen()
-      while hit is None and cue_steps[0] < CUE_STEPS and left() > 0:
+      # (The cue is the task target's: a landmark searched for has none.)
+      while hit is None and name == "target" and cue_steps[0] < CUE_STEPS and left() > 0:
         cue, cue_range, cue_elev = self._cue()
         if cue is None:
           return None

@@ -41,6 +41,7 @@ def _obs(visible=True, landmarks=None, axis=(1.0, 0.0, 0.0), holding=False):
   }  # fmt: skip
 
 
+TRANSFER = "Transfer the red object to the basket"
 LANDMARKS = {
   "charge_station": {"visible": True, "range_m": 8.0, "bearing_deg": 0, "position": [8, 0, 9.8]},
   "water_tower": {"visible": True, "range_m": 9.0, "bearing_deg": 0, "position": [9, 1, 6.0]},
@@ -91,6 +92,24 @@ def test_plans_follow_the_observation():
   transfer = parse_plan(c.answer("policy", prompts.policy_plan(
     {}, "Transfer the red object to the basket", _obs(landmarks=LANDMARKS), [])))  # fmt: skip
   assert [a.name for a in transfer.actions][-2:] == ["transport_to_basket", "place_in_basket"]
+
+
+def test_transport_looks_for_a_destination_not_seen_yet():
+  # The basket not in the observation (never seen): the program searches for it and flies there on
+  # its estimate, 1 m short and 0.8 m above (as with a known position), within the action's budget.
+  action = {"name": "transport_to_basket", "goal": "g", "time_budget_s": 240.0}
+  msgs = prompts.coding(action, _obs(holding=True), {}, "", instruction=TRANSFER,
+                        reference=REFERENCE)  # fmt: skip
+  code = HeuristicClient().answer("coding", msgs)[len("```python\n") : -3]
+  assert validate_program(code, allowed_calls=API) == [], code
+  assert "search_for_target(name='basket', timeout=120.0" in code
+  assert "navigate_to_target(name='basket', standoff=1.0, height=0.8" in code
+  assert "timeout=120.0)" in code.split("navigate_to_target")[1]
+  # Seen: straight there (a move_to), no search.
+  msgs = prompts.coding(action, _obs(holding=True, landmarks=LANDMARKS), {}, "",
+                        instruction=TRANSFER, reference=REFERENCE)  # fmt: skip
+  code = HeuristicClient().answer("coding", msgs)
+  assert "move_to(" in code and "search_for_target" not in code
 
 
 def test_programs_call_only_what_the_reference_lists():
