@@ -579,11 +579,11 @@ class RobotAPI(ManipulationAPI):
     vehicle.altitude_m, from the front depth; skipped while the floor is not in view) and search at
     that depth: a target lying on the floor is seen only within a few metres in turbid water.
     Wherever it looks, the task's target ("target"), when its colour is seen but too small to
-    identify (the observation's
-    target.quality.cue_bearing_deg) is faced and approached in steps of 0.3 m, at most 8 times,
-    stopping 1 m short of its range (quality.cue_range_m) when that is known; a colour more than
-    18 deg below the horizontal (quality.cue_elevation_deg) is approached 0.15 m lower at each
-    step, down to 0.35 m above the floor (vehicle.altitude_m), to keep it in view.
+    identify (the observation's target.quality.cue_bearing_deg), is faced and approached in steps
+    of 0.3 m, at most 8 times, stopping 1 m short of its range (quality.cue_range_m) when that is
+    known; a colour more than 18 deg below the horizontal (quality.cue_elevation_deg) is approached
+    0.15 m lower at each step, down to 0.35 m above the floor (vehicle.altitude_m), to keep it in
+    view.
     With the arm out of its stowed pose and the target not in view, it first backs off 0.5 m (a
     turn in place sweeps the arm through what is in front of the hull) and, holding nothing, stows
     the arm (at the grasp pose the jaws hide the floor ahead from the front camera).
