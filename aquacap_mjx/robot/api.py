@@ -263,13 +263,13 @@ CUE_STANDOFF_M = 1.0
 # image), so closing in at the same depth puts a target on the floor below the view (rendered: the
 # lying pipe is seen from 0.8 m once 0.3 m lower, and pipe1 from 0.8 m once 0.15 m lower).
 CUE_LOW_DEG = 18.0
+CUE_DESCENT_M = 0.15
+CUE_MIN_ALTITUDE_M = 0.35
 # approach_target goes lower where its goal would show the target more than APPROACH_VIEW_DEG
 # below the horizontal (rendered: pick_pipe0_shallow's lying pipe, identified from 1.2 m, was lost
 # at the 0.8 m standoff 0.47 m above the floor, 29 deg down; the wrist camera does not pick its
 # colour out of 3C water there).
 APPROACH_VIEW_DEG = 26.0
-CUE_DESCENT_M = 0.15
-CUE_MIN_ALTITUDE_M = 0.35
 # search_for_target with the arm out of its stowed pose (scene.ARM_STOW; e.g. after a grasp that
 # closed on nothing, the jaws beside the target): back off first, since a turn in place sweeps the
 # arm 0.5-0.6 m ahead of the hull through whatever is there (a standing target, 15-25 cm tall, was
@@ -573,8 +573,9 @@ class RobotAPI(ManipulationAPI):
     explores: flies steps of explore_m toward the heading with the most free water, at the current
     depth and facing along it, looking ahead every look_m on the way and after each step glance_deg
     to either side; when the water ahead is under 2 explore_m (a wall) it turns in place again and
-    takes the most open heading that does not lead back. Without clearance it flies an expanding square instead (legs of leg_m, leg_m,
-    2 leg_m, 2 leg_m, ... metres, facing along each leg), checking after every step of at most leg_m.
+    takes the most open heading that does not lead back. Without clearance it flies an expanding
+    square instead (legs of leg_m, leg_m, 2 leg_m, 2 leg_m, ... metres, facing along each leg),
+    checking after every step of at most leg_m.
     altitude: first change depth to fly `altitude` m above the floor (the observation's
     vehicle.altitude_m, from the front depth; skipped while the floor is not in view) and search at
     that depth: a target lying on the floor is seen only within a few metres in turbid water.
