@@ -267,8 +267,8 @@ CUE_DESCENT_M = 0.15
 CUE_MIN_ALTITUDE_M = 0.35
 # approach_target goes lower where its goal would show the target more than APPROACH_VIEW_DEG
 # below the horizontal (rendered: pick_pipe0_shallow's lying pipe, identified from 1.2 m, was lost
-# at the 0.8 m standoff 0.47 m above the floor, 29 deg down; the wrist camera does not pick its
-# colour out of 3C water there).
+# at the 0.8 m standoff 0.47 m above the floor, 29 deg down, where the next observation read
+# too_few_points and the search that followed never saw it again).
 APPROACH_VIEW_DEG = 26.0
 # search_for_target with the arm out of its stowed pose (scene.ARM_STOW; e.g. after a grasp that
 # closed on nothing, the jaws beside the target): back off first, since a turn in place sweeps the
