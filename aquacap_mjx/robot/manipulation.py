@@ -49,6 +49,7 @@ TOP_GRASP_FRD = (0.256, 0.0, 0.484)
 TOP_APPROACH_FRD = (0.0, 0.0, 1.0)
 STANDING_COS = math.cos(math.radians(45.0))  # |axis . down| above this: a standing target
 PREGRASP = 0.08  # m: the gripper stops this far short of the target before moving in
+RISE_FIRST_M = 0.05  # m: a top grasp from this much below its pre-grasp depth rises there first
 # m: the grasp centre goes this far past the target's axis along the approach, so the object sits
 # nearer the palm than the pads' middle (still on their straight part, +-6.5 mm). It was set against
 # an outward creep that came from MJX's capsule-cylinder contact (sim/collide.py now replaces it);
@@ -577,6 +578,20 @@ class ManipulationAPI:
         {},
         self._now() - t0,
         {**data, "gripper": self._gripper()},
+      )
+    if mode == "top" and vpos[2] > veh_goal[2] + RISE_FIRST_M:
+      # Lower than the pre-grasp pose (e.g. after an approach that went down to keep a lying target
+      # in the front camera's view): rise there first, since the arm hanging down would reach the
+      # floor (pick_pipe0_shallow trial 0: the arm's move timed out 0.41 m above the floor, then
+      # the vehicle's, 100 s).
+      up = np.array([vpos[0], vpos[1], veh_goal[2]])
+      cur_yaw = math.atan2(vrot[1, 0], vrot[0, 0])
+      r = self._post_vehicle(
+        "align_with_target/rise",
+        {"goal": up.tolist()},
+        up,
+        cur_yaw,
+        max(0.1, min(20.0, end - self._now())),
       )
     r = self._post_arm(
       "align_with_target/arm", {}, sol.joints, max(0.1, min(20.0, end - self._now())), ARM_TOLERANCE
