@@ -504,7 +504,9 @@ class ManipulationAPI:
     the side with the arm in front of the hull; a lying one from above with the arm hanging down in
     front, the vehicle turned along the target's axis. The gripper stops 0.08 m short (side: behind
     it, then the arm moves in along a straight line, re-reading the estimate at each 2 cm step;
-    top: above it, then the vehicle descends at 5 cm/s and the arm makes the last correction).
+    top: above it, then the vehicle descends at 5 cm/s and the arm makes the last correction; a
+    vehicle lower than that point rises to its depth first, so the arm does not hang into the
+    floor).
     Uses the estimate source only (perception; ground truth only with the privileged source).
     From the side the grasp centre ends 3.5 mm past the target's centre along the approach (the
     object sits slightly nearer the palm); from above on it. ok when it ends within 1 cm of that
@@ -586,7 +588,7 @@ class ManipulationAPI:
       # the vehicle's, 100 s).
       up = np.array([vpos[0], vpos[1], veh_goal[2]])
       cur_yaw = math.atan2(vrot[1, 0], vrot[0, 0])
-      r = self._post_vehicle(
+      self._post_vehicle(
         "align_with_target/rise",
         {"goal": up.tolist()},
         up,
