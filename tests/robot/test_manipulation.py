@@ -39,6 +39,7 @@ OBJECTS = (
 )
 CLASSES = ("red target", "pipe0 (lying)", "pipe1 (standing)")
 HOLD_S = 20.0  # s of lifted station keeping the brief asks for
+LOW_M = 0.41  # m above the floor the lying pipe's align starts from (pick_pipe0_shallow trial 0)
 LIFT = 0.1  # m
 
 
@@ -169,6 +170,13 @@ def _grasp_program(backend, env, out):
     log("settle", api.hold_station(1.0))
     rec["p0"] = np.asarray(backend.object_pose(env, name)[:3]).copy()
     log("approach", api.approach_target(name, standoff=0.8))
+    if CLASSES[env] == "pipe0 (lying)":
+      # From LOW_M above the floor (where an approach that keeps a lying target in the front
+      # camera's view ends): the top grasp's arm hangs about 0.5 m below the hull, so the align
+      # must rise before moving it out.
+      v = api._vehicle()
+      log("low", api.move_to(float(v[0]), float(v[1]), FLOOR - LOW_M, timeout=20.0))
+      rec["low_z"] = float(api._vehicle()[2])
     log("align", api.align_with_target(name))
     rec["close"] = log("close", api.close_gripper())
 
@@ -228,6 +236,8 @@ def test_grasp_lift_and_hold_through_the_primitives(grasps, env):
   grader (lifted >= 5 cm and held 5 s) reports success after the lift began."""
   r = grasps[env]
   assert "error" not in r, r.get("error")
+  if "low_z" in r:  # the align started LOW_M above the floor
+    assert abs(FLOOR - r["low_z"] - LOW_M) < 0.05, r["low_z"]
   assert r["close"].ok and r["close"].data["gripper"]["holding"], r["close"]
   assert r["lift"].ok, r["lift"]
   holding, _slip, lift = r["holds"][0]
