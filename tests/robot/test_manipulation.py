@@ -173,11 +173,14 @@ def _grasp_program(backend, env, out):
     if CLASSES[env] == "pipe0 (lying)":
       # From LOW_M above the floor (where an approach that keeps a lying target in the front
       # camera's view ends): the top grasp's arm hangs about 0.5 m below the hull, so the align
-      # must rise before moving it out.
+      # must rise before moving it out. (This flat floor does not jam the arm even from 0.3 m
+      # without the rise, tried: the Shallow trial's did, so the order itself is what is checked.)
       v = api._vehicle()
       log("low", api.move_to(float(v[0]), float(v[1]), FLOOR - LOW_M, timeout=20.0))
       rec["low_z"] = float(api._vehicle()[2])
+    n_calls = len(api.calls)
     log("align", api.align_with_target(name))
+    rec["align_calls"] = [(c["primitive"], c["result"]["reason"]) for c in api.calls[n_calls:]]
     rec["close"] = log("close", api.close_gripper())
 
     def rel():
@@ -236,8 +239,11 @@ def test_grasp_lift_and_hold_through_the_primitives(grasps, env):
   grader (lifted >= 5 cm and held 5 s) reports success after the lift began."""
   r = grasps[env]
   assert "error" not in r, r.get("error")
-  if "low_z" in r:  # the align started LOW_M above the floor
-    assert abs(FLOOR - r["low_z"] - LOW_M) < 0.05, r["low_z"]
+  if "low_z" in r:  # the align started LOW_M above the floor: it rose before moving the arm,
+    assert abs(FLOOR - r["low_z"] - LOW_M) < 0.05, r["low_z"]  # which got there (no timeout)
+    names = [n for n, _ in r["align_calls"]]
+    assert names.index("align_with_target/rise") < names.index("align_with_target/arm"), names
+    assert dict(r["align_calls"])["align_with_target/arm"] == "ok", r["align_calls"]
   assert r["close"].ok and r["close"].data["gripper"]["holding"], r["close"]
   assert r["lift"].ok, r["lift"]
   holding, _slip, lift = r["holds"][0]
