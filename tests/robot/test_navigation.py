@@ -464,7 +464,7 @@ def test_search_with_the_arm_out_backs_off_and_stows_it_before_turning():
 
 def test_approach_goes_lower_to_keep_a_floor_target_in_view():
   # The pipe on the floor (centre 2.98 m deep) identified from 1.2 m, the camera 0.6 m above the
-  # floor: the 0.8 m standoff at that depth would show it 34 deg down, below the view. The approach
+  # floor: the 0.8 m standoff at that depth would show it 36 deg down, below the view. The approach
   # ends 0.8 m short of it with the target at APPROACH_VIEW_DEG below the horizontal.
   tgt = [1.2, 0.0, 2.98]
   b = KinematicBackend([0.0, 0.0, 2.4], yaw_deg=0.0)
