@@ -550,9 +550,9 @@ class RobotAPI(ManipulationAPI):
     goal = p[:2] - standoff * np.array([math.cos(heading), math.sin(heading)])
     z = float(v[2])
     drop = float(p[2]) - z - standoff * math.tan(math.radians(APPROACH_VIEW_DEG))
-    alt = self._obs_field("vehicle", "altitude_m")
-    if drop > 0 and alt is not None:
-      z = _inside_depth(self.limits, z + min(drop, max(float(alt) - CUE_MIN_ALTITUDE_M, 0.0)))
+    room = self._room_to_descend()
+    if drop > 0 and room is not None:
+      z = _inside_depth(self.limits, z + min(drop, room))
     return self.move_to(float(goal[0]), float(goal[1]), z, math.degrees(heading), 0.3, timeout)
 
   def search_for_target(
@@ -647,9 +647,9 @@ class RobotAPI(ManipulationAPI):
         step = CUE_STEP_M if cue_range is None else min(CUE_STEP_M, cue_range - CUE_STANDOFF_M)
         down = 0.0
         if cue_elev is not None and cue_elev < -CUE_LOW_DEG:
-          a = self._obs_field("vehicle", "altitude_m")
-          if a is not None:
-            down = min(CUE_DESCENT_M, max(0.0, float(a) - CUE_MIN_ALTITUDE_M))
+          room = self._room_to_descend()
+          if room is not None:
+            down = min(CUE_DESCENT_M, room)
         if step < 0.1:
           if down < 0.05:  # as close as the cue allows: the search looks on
             return None
@@ -1305,6 +1305,12 @@ class RobotAPI(ManipulationAPI):
       return None if v is None or not math.isfinite(float(v)) else float(v)
 
     return num("cue_bearing_deg"), num("cue_range_m"), num("cue_elevation_deg")
+
+  def _room_to_descend(self) -> float | None:
+    """How far (m, >= 0) the vehicle may go down before it is CUE_MIN_ALTITUDE_M above the floor
+    (the observation's vehicle.altitude_m); None without an altitude."""
+    a = self._obs_field("vehicle", "altitude_m")
+    return None if a is None else max(0.0, float(a) - CUE_MIN_ALTITUDE_M)
 
   def _clearance(self) -> float | None:
     """Free water ahead (m) from the observation (vehicle.clearance_m), or None without one."""

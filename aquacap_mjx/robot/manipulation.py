@@ -528,16 +528,16 @@ class ManipulationAPI:
     axis = axis / max(np.linalg.norm(axis), 1e-9)
     standing = abs(axis[2]) >= STANDING_COS
     vpos, vrot = self._vehicle_pose()
+    cur = math.atan2(vrot[1, 0], vrot[0, 0])  # the current heading
     if standing:
       mode, grasp_frd, app = "side", np.asarray(SIDE_GRASP_FRD), SIDE_APPROACH_FRD
       d = p[:2] - vpos[:2]
-      yaw = math.atan2(d[1], d[0]) if np.hypot(*d) > 0.05 else math.atan2(vrot[1, 0], vrot[0, 0])
+      yaw = math.atan2(d[1], d[0]) if np.hypot(*d) > 0.05 else cur
     else:
       mode, grasp_frd, app = "top", np.asarray(TOP_GRASP_FRD), TOP_APPROACH_FRD
       # Head along the target's axis (of its two directions, the one nearer the current heading):
       # the pads' width then lies along the axis and the fingers close across it.
       ax_yaw = math.atan2(axis[1], axis[0])
-      cur = math.atan2(vrot[1, 0], vrot[0, 0])
       yaw = min((ax_yaw, ax_yaw + math.pi), key=lambda a: abs(_wrap(a - cur)))
       yaw = _wrap(yaw)
     goal_w = p + np.array([0.0, 0.0, -height])
@@ -587,12 +587,11 @@ class ManipulationAPI:
       # floor (pick_pipe0_shallow trial 0: the arm's move timed out 0.41 m above the floor, then
       # the vehicle's, 100 s).
       up = np.array([vpos[0], vpos[1], veh_goal[2]])
-      cur_yaw = math.atan2(vrot[1, 0], vrot[0, 0])
       self._post_vehicle(
         "align_with_target/rise",
         {"goal": up.tolist()},
         up,
-        cur_yaw,
+        cur,
         max(0.1, min(20.0, end - self._now())),
       )
     r = self._post_arm(
