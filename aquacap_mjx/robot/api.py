@@ -281,6 +281,18 @@ APPROACH_VIEW_DEG = 26.0
 # from its stowed angle is out.
 CLEAR_BACK_M = 0.5
 ARM_OUT_RAD = 0.15
+# search_for_target with the target out of view but seen in the last LOOKBACK_MAX_AGE_S, within
+# LOOKBACK_NEAR_M: it first faces where the target was, from where that point shows
+# LOOKBACK_VIEW_DEG below the horizontal (and at least LOOKBACK_MIN_M away), before turning in
+# place. pick_pipe0_shallow trial 0 (session 6): after a top grasp closed on nothing, the rolled pipe
+# lay 0.77 m ahead and 0.5 m below the front camera once the search had backed off (33 deg down,
+# under the view's 28 deg), the turn in place never saw it and the search explored away for 500 s.
+# The lying pipe is identified from 1.1-1.3 m at 0.6 m above the floor (CUE_* above): 24 deg keeps
+# a target on the floor inside that band.
+LOOKBACK_MAX_AGE_S = 120.0
+LOOKBACK_NEAR_M = 3.0
+LOOKBACK_VIEW_DEG = 24.0
+LOOKBACK_MIN_M = 1.1
 ARM_STOW_Q = np.array([scene_lib.ARM_STOW[j] for j in st.ARM_JOINTS])
 # inspect_pipe (ours): the map's cell (the perception trace's 0.5 m), tries per cell, the cone a
 # cell must be in (inside the 30-degree grading cone of tasks/grading.py) and the margin on the
@@ -360,6 +372,8 @@ class RobotAPI(ManipulationAPI):
     self._start = np.asarray(s["vehicle"][:3], dtype=np.float64)
     self._budget_end: float | None = None
     self.calls: list[dict[str, Any]] = []
+    # name -> (position, sim time) of the last estimate read with the target visible (_estimate).
+    self._seen: dict[str, tuple[np.ndarray, float]] = {}
 
   # -- budget -----------------------------------------------------------------------------------------
   def set_budget(self, seconds: float | None) -> None:
@@ -515,7 +529,7 @@ class RobotAPI(ManipulationAPI):
       raise RobotAPIError("no estimate source is configured")
     if not isinstance(name, str) or not name:
       raise RobotAPIError(f"target name must be a non-empty string, got {name!r}")
-    e = self._est.estimate(self._env, name)
+    e = self._estimate(name)
     out = {
       "visible": bool(e.visible),
       "position": None if e.position is None else _r3(e.position),
@@ -587,7 +601,9 @@ class RobotAPI(ManipulationAPI):
     view.
     With the arm out of its stowed pose and the target not in view, it first backs off 0.5 m (a
     turn in place sweeps the arm through what is in front of the hull) and, holding nothing, stows
-    the arm (at the grasp pose the jaws hide the floor ahead from the front camera).
+    the arm (at the grasp pose the jaws hide the floor ahead from the front camera). Then, with
+    `name` out of view but seen in the last 120 s within 3 m, it faces where it was last seen,
+    first backing off to where that point shows 24 deg below the horizontal (at least 1.1 m away).
     ok with data["position"] when found; reason "timeout" after `timeout` s of sim time, "workspace
     limit" when the next step would leave the workspace."""
     _finite("search_for_target", timeout, turn_step_deg, leg_m, speed, explore_m, glance_deg)
@@ -628,7 +644,7 @@ class RobotAPI(ManipulationAPI):
       return p
 
     def seen() -> Result | None:
-      e = self._est.estimate(self._env, name)
+      e = self._estimate(name)
       if not e.visible:
         return None
       pos = None if e.position is None else _r3(e.position)
@@ -675,6 +691,34 @@ class RobotAPI(ManipulationAPI):
     def left() -> float:
       return timeout - (self._b.sim_time(self._env) - t0)
 
+    def look_back() -> Result | None:
+      """Faces where `name` was last seen (within LOOKBACK_MAX_AGE_S, LOOKBACK_NEAR_M of the
+      vehicle), first backing off to where it shows LOOKBACK_VIEW_DEG below the horizontal (at
+      least LOOKBACK_MIN_M away) when it is nearer than that; then looks."""
+      last = self._seen.get(name)
+      if last is None or left() <= 0 or seen() is not None:
+        return None
+      p, t_seen = last
+      v = self._vehicle()
+      d = p[:2] - v[:2]
+      dist = float(np.hypot(*d))
+      if self._b.sim_time(self._env) - t_seen > LOOKBACK_MAX_AGE_S or dist > LOOKBACK_NEAR_M:
+        return None
+      heading = math.degrees(math.atan2(d[1], d[0])) if dist > 0.05 else math.degrees(self._yaw())
+      drop = max(float(p[2] - v[2]), 0.0)
+      need = max(LOOKBACK_MIN_M, drop / math.tan(math.radians(LOOKBACK_VIEW_DEG)))
+      if dist >= need:
+        self.turn_to(heading, timeout=min(max(left(), 0.1), 20.0))
+      else:
+        h = math.radians(heading)
+        x, y = float(p[0] - need * math.cos(h)), float(p[1] - need * math.sin(h))
+        try:
+          self._check_position(x, y, float(v[2]))
+        except RobotAPIError:  # no room behind: the search goes on from here
+          return None
+        self.move_to(x, y, float(v[2]), heading, speed, timeout=min(left(), 30.0), tolerance=0.1)
+      return found()
+
     def over() -> Result:
       return self._summary("search_for_target", args, False, "timeout", t0)
 
@@ -702,6 +746,9 @@ class RobotAPI(ManipulationAPI):
       if not self._holding() and left() > 0:
         q = [float(v) for v in ARM_STOW_Q]
         self._run("search_for_target/stow", {}, {"arm_q": q}, st.ARM, min(left(), 15.0))
+    hit = look_back()
+    if hit is not None:
+      return hit
     yaw0 = math.degrees(self._yaw())
     if altitude is not None:
       hit = found()
@@ -843,7 +890,7 @@ class RobotAPI(ManipulationAPI):
     goal = p = None
     while True:
       left = timeout - (self._b.sim_time(self._env) - t0)
-      e = self._est.estimate(self._env, name)
+      e = self._estimate(name)
       if e.position is None:
         if p is None:
           return self._summary("navigate_to_target", args, False, "target not visible", t0)
@@ -1229,7 +1276,7 @@ class RobotAPI(ManipulationAPI):
       now = self._b.sim_time(self._env)
       if now >= t_end - 1e-6:
         break
-      e = self._est.estimate(self._env, name)
+      e = self._estimate(name)
       v = self._vehicle()
       z = float(v[2]) if depth is None else float(depth)
       sp: dict[str, Any] = {}

@@ -216,7 +216,13 @@ class ManipulationAPI:
       raise _error(f"target name must be a non-empty string, got {name!r}")
     if self._est is None:
       raise _error("no estimate source is configured")
-    return self._est.estimate(self._env, name)
+    e = self._est.estimate(self._env, name)
+    if e.visible and e.position is not None:
+      # Where it was last seen, for a search that starts with it out of view (search_for_target).
+      seen = getattr(self, "_seen", None)
+      if seen is not None:
+        seen[name] = (np.asarray(e.position, np.float64).copy(), self._b.sim_time(self._env))
+    return e
 
   def _data_base(self) -> dict[str, Any]:
     return {"estimate_source": self._est.name if self._est else None}

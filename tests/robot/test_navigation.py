@@ -419,6 +419,52 @@ def test_search_descends_toward_a_cue_low_in_the_view():
   assert not r.ok
 
 
+def test_search_looks_back_at_where_the_target_was_last_seen():
+  # The target lies on the floor 1.0 m ahead, the camera 0.5 m above the floor: seen (27 deg
+  # down). The vehicle then stops right above it, where it is out of view (as after a top grasp that
+  # closed on nothing). A search through the same API first backs off along its heading to where
+  # the last seen position shows LOOKBACK_VIEW_DEG down, and finds it at once.
+  def scenario(remember: bool):
+    b = KinematicBackend([0.0, 0.0, 2.5], yaw_deg=0.0)
+    src = FloorTargetSource(b, [1.0, 0.0, 3.0], floor=3.0, see_m=1.3, cue_m=1.3)
+    robot = api_lib.RobotAPI(b, 0, src)
+    assert robot.target("target")["visible"]  # seen from the start
+    robot.move_to(1.0, 0.0, 2.5, 0.0, 0.5)
+    assert not robot.target("target")["visible"]
+    if not remember:
+      robot._seen.clear()
+    n = len(b.track)
+    return b, robot.search_for_target("target", timeout=20.0, speed=0.5), n
+
+  b, r, n = scenario(remember=True)
+  assert r.ok and r.reason == "found", r
+  assert len(b.track) - n == 1  # one move back, facing the same way
+  need = 0.5 / math.tan(math.radians(api_lib.LOOKBACK_VIEW_DEG))
+  assert b.pos[0] == pytest.approx(1.0 - need, abs=1e-6) and b.pos[1] == pytest.approx(0.0)
+  assert math.degrees(b.yaw) == pytest.approx(0.0, abs=1e-6)
+
+  # Without the memory, the turn in place from above it and the exploration do not find it.
+  _, r, _ = scenario(remember=False)
+  assert not r.ok
+
+
+def test_search_does_not_look_back_at_a_stale_or_far_sighting():
+  # Seen, then out of view: more than LOOKBACK_MAX_AGE_S ago, or now more than LOOKBACK_NEAR_M
+  # away, the last sighting is not faced (the search starts with its turn in place).
+  for wait_s, far in ((api_lib.LOOKBACK_MAX_AGE_S + 1.0, 0.0), (0.0, api_lib.LOOKBACK_NEAR_M + 1)):
+    b = KinematicBackend([0.0, 0.0, 2.5], yaw_deg=0.0)
+    src = FloorTargetSource(b, [1.0, 0.0, 3.0], floor=3.0, see_m=1.3, cue_m=1.3)
+    robot = api_lib.RobotAPI(b, 0, src)
+    assert robot.target("target")["visible"]
+    robot.move_to(1.0 + far, 0.0, 2.5, 0.0, 0.5)
+    b.t += wait_s
+    n = len(b.track)
+    robot.search_for_target("target", timeout=3.0, speed=0.5)
+    first = b.track[n]
+    assert first[0] == pytest.approx(b.track[n - 1][0])  # a turn in place, not a move back
+    assert first[1] != pytest.approx(b.track[n - 1][1])
+
+
 class ArmOutBackend(KinematicBackend):
   """The kinematic vehicle with the arm at its grasp pose (scene.ARM_HOME), not stowed; an arm
   command moves it at once and is logged in arm_posts (with the track length at the time)."""
