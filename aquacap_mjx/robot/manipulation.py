@@ -49,6 +49,15 @@ TOP_GRASP_FRD = (0.256, 0.0, 0.484)
 TOP_APPROACH_FRD = (0.0, 0.0, 1.0)
 STANDING_COS = math.cos(math.radians(45.0))  # |axis . down| above this: a standing target
 PREGRASP = 0.08  # m: the gripper stops this far short of the target before moving in
+# m: ... and from above, this far: the wrist camera sits 51 mm behind the grasp centre (hande_base
+# camera z 0.085 against the grasp_center site's 0.136), and perception's near limit is 0.15 m
+# (perception.toml [nearfield] min_depth_m). From PREGRASP above lying pipe0 its top was 0.11 m from
+# the camera: too_few_points (14 and 38 points) in pick_pipe0_factory and pick_pipe0_shallow trial 0
+# (session 7's per-estimate logs), so the align never re-fitted and descended on the first fit, taken
+# 12 s earlier from 0.9 m away. The Factory pipe lay still; the Shallow one had rolled 4 cm in the
+# current by then, the jaws came down on its side and closed on nothing. From TOP_PREGRASP the top is
+# 0.19 m away and the pipe's sides 0.19-0.23 m: inside the near-field's band.
+TOP_PREGRASP = 0.16
 RISE_FIRST_M = 0.05  # m: a top grasp from this much below its pre-grasp depth rises there first
 # m: the grasp centre goes this far past the target's axis along the approach, so the object sits
 # nearer the palm than the pads' middle (still on their straight part, +-6.5 mm). It was set against
@@ -508,16 +517,17 @@ class ManipulationAPI:
     target's estimated centre raised by `height` m (world up; 0..0.3; e.g. 0.1 hovers the gripper
     above/beside it). Opens the gripper first. A standing target (axis near vertical) is taken from
     the side with the arm in front of the hull; a lying one from above with the arm hanging down in
-    front, the vehicle turned along the target's axis. The gripper stops 0.08 m short (side: behind
-    it, then the arm moves in along a straight line, re-reading the estimate at each 2 cm step;
-    top: above it, then the vehicle descends at 5 cm/s and the arm makes the last correction; a
+    front, the vehicle turned along the target's axis. The gripper stops short of it (side: 0.08 m
+    behind it, then the arm moves in along a straight line, re-reading the estimate at each 2 cm
+    step; top: 0.16 m above it, where the wrist camera sees it, moves over where it is now, then
+    the vehicle descends at 5 cm/s and makes the last correction; a
     vehicle lower than that point rises to its depth first, so the arm does not hang into the
     floor).
     Uses the estimate source only (perception; ground truth only with the privileged source).
     From the side the grasp centre ends 3.5 mm past the target's centre along the approach (the
     object sits slightly nearer the palm); from above on it. ok when it ends within 1 cm of that
     goal. Result errors: grasp_center_m; data: mode ("side" | "top"), target_position (NED m),
-    gripper."""
+    estimate_age_s (sim seconds since the estimate the goal followed was taken), gripper."""
     _finite_args("align_with_target", height=height, timeout=timeout)
     if not 0.0 <= height <= 0.3:
       raise _error("align_with_target: height must be within 0..0.3 m")
@@ -557,7 +567,7 @@ class ManipulationAPI:
     veh_goal = goal_w - rz @ grasp_frd
     arm_pre = grasp_frd + pre_frd
     if mode == "top":
-      veh_goal = veh_goal + np.array([0.0, 0.0, -PREGRASP])
+      veh_goal = veh_goal + np.array([0.0, 0.0, -TOP_PREGRASP])
       arm_pre = grasp_frd
     data = {**base, "mode": mode, "target_position": [round(float(v), 4) for v in p]}
 
@@ -630,13 +640,14 @@ class ManipulationAPI:
     # hides the target from the front camera, so what remains is a coarse front position, biased
     # by the fingers around the target (6 cm in pick_red_shallow 0): it keeps the last fit. A
     # source that never fits (the VLM-only ablation: no axis) is followed as it is.
-    last = {"p": p, "fit": est.axis is not None}
+    last = {"p": p, "fit": est.axis is not None, "t": t0}
 
     def target_now() -> np.ndarray:
       e = self._estimate(name)
       if e.visible and e.position is not None and (e.axis is not None or not last["fit"]):
         last["p"] = np.asarray(e.position, np.float64)
         last["fit"] = last["fit"] or e.axis is not None
+        last["t"] = self._now()
       return last["p"]
 
     def goal_body() -> np.ndarray:
@@ -650,6 +661,14 @@ class ManipulationAPI:
       return goal_body() + pre_frd
 
     if mode == "top":
+      # Above it, where the wrist camera sees it (TOP_PREGRASP): re-read the estimate and move over
+      # where it is now (a lying target may have rolled since the first fit).
+      q = target_now()
+      if np.hypot(*(q[:2] - p[:2])) > ALIGN_TOLERANCE:
+        over = q + np.array([0.0, 0.0, -height - TOP_PREGRASP]) - rz @ grasp_frd
+        r = self._post_vehicle(
+          "align_with_target/over", {"goal": over.tolist()}, over, yaw, max(0.1, end - self._now())
+        )
       # Descend onto the target: the vehicle pose that puts the (measured) grasp centre there.
       gc, _ = self._grasp_center()
       q = target_now()
@@ -700,6 +719,8 @@ class ManipulationAPI:
       r, err = self._line("align_with_target/approach", goal_body, app, end)
     ok = r.ok and err <= ALIGN_TOLERANCE
     reason = "ok" if ok else (r.reason if not r.ok else f"ended {err * 1000:.0f} mm from the goal")
+    # How old the estimate the goal followed is (s of sim time): the target may have moved since.
+    data["estimate_age_s"] = round(self._now() - last["t"], 2)
     return _result(
       ok,
       reason,

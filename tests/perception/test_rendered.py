@@ -311,3 +311,66 @@ def test_red_in_coastal_water_beyond_its_colour_range_gives_no_estimate(percepti
   obs, _ = perceptions(task).target(f, key=("coastal", 1.0))
   assert not obs["quality"]["accepted"] and obs["axis"] is None
   assert obs["position"] is None or np.linalg.norm(np.asarray(obs["position"]) - p) < 0.05
+
+
+# align_with_target's top-grasp arm pose (robot/manipulation.py TOP_GRASP_FRD: E, D, C, B).
+TOP_ARM_Q = {"alpha_e": np.pi, "alpha_d": 0.25, "alpha_c": 3.35, "alpha_b": 2.094}
+
+
+def _top_view_frames(task_id: str, height: float, optics: str, seed: int = 0):
+  """(Frames, task, true position, true axis) with the arm hanging down in the top-grasp pose,
+  the vehicle headed along the lying target's axis and the grasp centre `height` m straight above
+  the target's centre (placed by MuJoCo forward kinematics, world frame NWU -> NED by hand)."""
+  import math
+
+  import mujoco
+
+  from aquacap_mjx.sim import scene
+  from aquacap_mjx.tasks import suite
+
+  task = suite.get_task(task_id)
+  init = suite.trial_init(task, 0)
+  w = rendered.world(task.scene)
+  model, _, qpos0 = suite.apply_trial(w, init)
+  p, a = rendered.truth(w, suite.reset_trial(w, init, qpos0))
+  yaw = math.degrees(math.atan2(a[1], a[0]))
+  m = w.mj_model
+
+  def qpos_at(v_ned):
+    q = np.array(scene.initial_qpos(w.scene, init.objects, tuple(v_ned), yaw), np.float64)
+    for name, val in TOP_ARM_Q.items():
+      q[m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)]] = val
+    return q
+
+  v0 = p - np.array([0.0, 0.0, 0.6])
+  d = mujoco.MjData(m)
+  d.qpos[:] = qpos_at(v0)
+  mujoco.mj_kinematics(m, d)
+  g = d.site_xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "grasp_center")]
+  g_ned = np.array([g[0], -g[1], -g[2]])
+  v = p + np.array([0.0, 0.0, -height]) - (g_ned - v0)
+  st = suite.reset_trial(w, init, qpos_at(v))
+  f = jax.device_get(rendered.renderer(task.scene, optics, wrist=WRIST).render(
+    st.data, jax.random.PRNGKey(seed), model))  # fmt: skip
+  return f, task, p, a
+
+
+@pytest.mark.parametrize(("task_id", "optics"), [("pick_pipe0_shallow", "coastal"),
+                                                 ("pick_pipe0_factory", "clear")])  # fmt: skip
+def test_the_wrist_camera_fits_a_lying_pipe_from_the_top_pregrasp_height(
+  perceptions, task_id, optics
+):
+  # align_with_target stops TOP_PREGRASP above a lying target before it descends, so that the
+  # wrist camera (51 mm behind the grasp centre) has the pipe beyond perception's 0.15 m near
+  # limit and can re-fit it there. From PREGRASP (0.08 m) the trials' logs read too_few_points.
+  from aquacap_mjx.robot import manipulation
+
+  f, task, p, a = _top_view_frames(task_id, manipulation.TOP_PREGRASP, optics)
+  obs, _ = perceptions(task).target(f, key=("top", task_id))
+  assert obs["quality"]["accepted"], obs["quality"]
+  pos, ax = _errors(obs, p, a)
+  print(f"{task_id} from {manipulation.TOP_PREGRASP} m above: {pos * 100:.2f} cm, {ax:.2f} deg")
+  assert pos < 0.02 and ax < 5.0, (pos, ax)
+  f, task, p, a = _top_view_frames(task_id, manipulation.PREGRASP, optics)
+  obs, _ = perceptions(task).target(f, key=("top-low", task_id))
+  print(f"{task_id} from {manipulation.PREGRASP} m above: {obs['quality']}")
