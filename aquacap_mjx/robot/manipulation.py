@@ -666,7 +666,8 @@ class ManipulationAPI:
       q = target_now()
       if np.hypot(*(q[:2] - p[:2])) > ALIGN_TOLERANCE:
         over = q + np.array([0.0, 0.0, -height - TOP_PREGRASP]) - rz @ grasp_frd
-        r = self._post_vehicle(
+        # (Should it time out, the descent below still aims at the estimate read then.)
+        self._post_vehicle(
           "align_with_target/over", {"goal": over.tolist()}, over, yaw, max(0.1, end - self._now())
         )
       # Descend onto the target: the vehicle pose that puts the (measured) grasp centre there.
