@@ -2,9 +2,10 @@
 # One `aquacap eval` run split into P parts (--part I/P) that run at once as P processes on this
 # host, then joined with `aquacap compare --merge`. Each process has its own Python interpreter, so
 # the env workers of one part do not wait on another part's GIL; on a GPU host they share the card
-# (no preallocation), which only splits its time: on one card, use P=1 and a large --batch (BENCHMARKS.md
-# session 7, call 1). P > 1 pays on a many-core CPU host. A part is a normal resumable run folder: rerunning this script with the same
-# arguments finishes what is missing, and the merge is redone from the parts.
+# (no preallocation), which only splits its time: on one card, use P=1 and a large --batch
+# (BENCHMARKS.md session 7, call 1); P > 1 pays on a many-core CPU host. A part is a normal
+# resumable run folder: rerunning this script with the same arguments finishes what is missing,
+# and the merge is redone from the parts.
 #
 #   scripts/eval_parts.sh OUT P [CAP_S] -- EVAL_ARGS...
 #   scripts/eval_parts.sh runs/paper2 4 540 -- --suite paper --trials 2 --method full --batch 16

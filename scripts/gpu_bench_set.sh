@@ -12,15 +12,15 @@
 #   render               camera frames/s vs batch (scripts/bench_render.py)
 #   whole                render + perception frames/s vs batch (scripts/bench_perception.py --whole)
 #   icp                  ICP clouds/s vs batch (scripts/bench_perception.py)
-#   eval                 evaluation wall time and time shares (scripts/bench_eval.py); BENCH_BATCHES,
-#                        BENCH_TPC, BENCH_BUDGET_S, and BENCH_ARGS (more bench_eval.py arguments, e.g.
-#                        "--trials 16 --sample-stacks")
+#   eval                 evaluation wall time and time shares (scripts/bench_eval.py);
+#                        BENCH_BATCHES, BENCH_TPC, BENCH_BUDGET_S, and BENCH_ARGS (more
+#                        bench_eval.py arguments, e.g. "--trials 16 --sample-stacks")
 #   agent, agent_nomem, agent_vlm, agent_single, agent_open
 #                        the paper suite, AGENT_TRIALS (default 2) trials per task, with the full /
 #                        no-memory / vlm-perception / single-agent / open-loop agent on the heuristic
-#                        backend, in AGENT_PROCS (default 1) processes (scripts/eval_parts.sh; on one
-#                        card, more processes only share its time: BENCHMARKS.md session 7, call 1),
-#                        AGENT_BATCH (default 96) envs per scene family;
+#                        backend, in AGENT_PROCS (default 1) processes (scripts/eval_parts.sh;
+#                        on one card, more processes only share its time: BENCHMARKS.md
+#                        session 7, call 1), AGENT_BATCH (default 96) envs per scene family;
 #                        AGENT_TASKS (comma-separated) narrows the tasks; AGENT_TPC: ticks per call
 #   physics              physics env-steps/s vs batch (scripts/bench_physics.py)
 set -u
@@ -66,8 +66,8 @@ run_step() {
         _single) m=single-agent ;; _open) m=open-loop ;; esac
       AQUACAP="python3 -m aquacap_mjx.cli" scripts/eval_parts.sh "$work/$step" \
         "${AGENT_PROCS:-1}" $((cap - 40)) -- --suite paper --trials "${AGENT_TRIALS:-2}" \
-        ${AGENT_TASKS:+--tasks "$AGENT_TASKS"} --method "$m" --backend heuristic --batch "${AGENT_BATCH:-96}" \
-        --ticks-per-call "${AGENT_TPC:-1}"
+        ${AGENT_TASKS:+--tasks "$AGENT_TASKS"} --method "$m" --backend heuristic \
+        --batch "${AGENT_BATCH:-96}" --ticks-per-call "${AGENT_TPC:-1}"
       cp "$work/$step/merged/summary.md" "$out/$step.summary.md" 2>/dev/null
       cp "$work/$step/merged/trials.jsonl" "$out/$step.trials.jsonl" 2>/dev/null ;;
     physics)

@@ -525,11 +525,7 @@ class RobotAPI(ManipulationAPI):
     """The current estimate of a target (an object such as "target", "boat", or a landmark name):
     visible, position (NED m), axis (unit, NED; a cylinder's axis), confidence (0..1), range_m and
     bearing_deg (+ = right of the heading; None when not visible), source. Takes no sim time."""
-    if self._est is None:
-      raise RobotAPIError("no estimate source is configured")
-    if not isinstance(name, str) or not name:
-      raise RobotAPIError(f"target name must be a non-empty string, got {name!r}")
-    e = self._estimate(name)
+    e = self._estimate(name)  # (checks the name and that a source is configured)
     out = {
       "visible": bool(e.visible),
       "position": None if e.position is None else _r3(e.position),

@@ -3,7 +3,8 @@ space, aligning the open gripper with a target, lifting and placing.
 
 Owns `ManipulationAPI`, a mixin that `robot.api.RobotAPI` inherits: it uses RobotAPI's plumbing
 (`self._run` posts set-points to the backend and waits for the command's jitted completion check;
-`self._b`, `self._env`, `self._est`, `self.limits`, `self._timeout`) and adds the primitives below.
+`self._b`, `self._env`, `self._est`, `self.limits`, `self._timeout`; `self._seen`, the last
+sighting of each target, which `_estimate` keeps) and adds the primitives below.
 It does not own the controllers (control/arm.py IK and joint hold, control/gripper.py force-limited
 fingers and the held readout), the stepper, or the motion limits' values (api.MotionLimits).
 
@@ -228,9 +229,7 @@ class ManipulationAPI:
     e = self._est.estimate(self._env, name)
     if e.visible and e.position is not None:
       # Where it was last seen, for a search that starts with it out of view (search_for_target).
-      seen = getattr(self, "_seen", None)
-      if seen is not None:
-        seen[name] = (np.asarray(e.position, np.float64).copy(), self._b.sim_time(self._env))
+      self._seen[name] = (np.asarray(e.position, np.float64).copy(), self._b.sim_time(self._env))
     return e
 
   def _data_base(self) -> dict[str, Any]:
