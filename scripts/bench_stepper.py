@@ -31,7 +31,6 @@ from aquacap_mjx import jaxcfg  # noqa: E402
 
 jaxcfg.setup()
 
-import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from aquacap_mjx.eval import trial  # noqa: E402
@@ -45,7 +44,10 @@ def family_trials(family: str, n: int) -> list[tuple[str, int]]:
   if not tasks:
     known = sorted({t.scene for t in suite.suite("paper")})
     raise SystemExit(f"no paper task in scene family {family!r}; known: {known}")
-  return [(tasks[k % len(tasks)].id, k // len(tasks)) for k in range(n)]
+  pairs = [(t.id, i) for i in range(max(t.trials for t in tasks)) for t in tasks if i < t.trials]
+  if n > len(pairs):
+    raise SystemExit(f"scene family {family!r} has {len(pairs)} paper trials, fewer than {n}")
+  return pairs[:n]
 
 
 def bench_one(family: str, batch: int, tpc: int, calls: int) -> dict:
@@ -99,22 +101,20 @@ def main() -> int:
   a = p.parse_args()
   if a.tpc < 1 or a.calls < 1:
     p.error("--tpc and --calls must be at least 1")
-  rows = []
   for fam in a.families.split(","):
     for bsz in (int(x) for x in a.batches.split(",")):
       r = bench_one(fam, bsz, a.tpc, a.calls)
       r.update(label=a.label, xla_flags=os.environ.get("XLA_FLAGS", ""))
-      rows.append(r)
+      if a.out:  # after every row: a later row's failure keeps what was measured
+        path = Path(a.out)
+        old = json.loads(path.read_text()) if path.exists() else []
+        path.write_text(json.dumps(old + [r], indent=1))
       print(
         f"{a.label:12s} {fam:14s} B={bsz:4d} K={a.tpc} first={r['first_call_s']:6.1f}s "
         f"call={r['s_per_call']:.3f}s step={r['ms_per_physics_step']:.2f}ms "
         f"env-sim-s/s={r['env_sim_s_per_wall_s']:.2f} faulted={r['faulted_envs']}",
         flush=True,
       )
-  if a.out:
-    path = Path(a.out)
-    old = json.loads(path.read_text()) if path.exists() else []
-    path.write_text(json.dumps(old + rows, indent=1))
   return 0
 
 
