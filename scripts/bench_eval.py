@@ -3,15 +3,16 @@
 
 Runs `aquacap eval` (the real runner, trial batches, method and backend) on a subset of the paper
 suite in a worker subprocess per batch size, under a wall-clock budget, instrumented:
-  physics_s          the stepper thread's ticks (jitted MJX step of every env + host refresh)
+  physics_s          the stepper threads' ticks (jitted MJX step of every env + host refresh; one
+                     stepper per scene family that runs, --jobs of them at once, summed)
   render_percep_s    the estimate source's observation()/estimate() calls (rendering, perception)
   llm_s              the LLM client's complete() calls (the heuristic backend: host code)
   primitive_wait_s   time the methods' primitives waited for their commands (physics of the whole
                      batch, as seen from each env; the batch's own settle and after-holds excluded)
   agent_host_s       method time minus primitive waits, perception and LLM calls: the agent's own
                      host code (prompting, parsing, validation, sandbox)
-Physics is one thread; the other figures are sums over the env worker threads (they overlap one
-another and the physics), so they are given in thread-seconds beside the run's wall time.
+Physics is one thread per running family; the other figures are sums over the env worker threads
+(they overlap one another and the physics), so they are given in thread-seconds beside the run's wall time.
 
 Figures: trials finished, wall s (compile/setup apart), trials/hour, aggregate env-sim-seconds per
 wall second (sum over envs of sim time advanced / wall), and an extrapolation to the paper suite's
@@ -274,6 +275,7 @@ def _worker(out_dir: Path, cfg: dict) -> int:
     backend=cfg["backend"],
     batch=int(cfg["batch"]),
     ticks_per_call=int(cfg.get("ticks_per_call", 1)),
+    jobs=int(cfg.get("jobs", 0)),
   )
   res = runner.run_eval(opts, out_dir, quiet=True, trial_batch_cls=TimedTrialBatch)
   stop.set()
@@ -334,6 +336,7 @@ def bench_one(a, batch: int, base: Path, tpc: int = 1) -> dict:
     "method": a.method,
     "backend": a.backend,
     "batch": batch,
+    "jobs": a.jobs,
     "sample_stacks": a.sample_stacks,
   }
   t0 = time.monotonic()
@@ -362,11 +365,15 @@ def bench_one(a, batch: int, base: Path, tpc: int = 1) -> dict:
   out = {
     "batch": batch,
     "ticks_per_call": tpc,
+    "jobs": a.jobs,
     "device": (timing.get("meta") or {}).get("device_kind"),
     "cut_by_budget": cut,
     "returncode": p.returncode,
     "trials_finished": n,
     "successes": sum(bool(r.get("success")) for r in recs),
+    "finished_by_family": {
+      f: sum(r.get("family") == f for r in recs) for f in sorted({r.get("family") for r in recs})
+    },
     "wall_s": round(wall, 1),
     "setup_s": round(timing.get("setup_s", 0.0), 1),
     "run_wall_s": round(run_wall, 1),
@@ -419,6 +426,13 @@ def main() -> int:
     type=float,
     default=420.0,
     help="wall budget per run (each batch size x ticks per call)",
+  )
+  p.add_argument(
+    "--jobs",
+    type=int,
+    default=0,
+    help="scene families run at once, as `aquacap eval --jobs` (0: CPU count + 1; 1: one family "
+    "after another, so a budget-cut run measures the first family only)",
   )
   p.add_argument("--keep", type=Path, help="keep the run folders here (default: a temp folder)")
   p.add_argument("--out", type=Path)
