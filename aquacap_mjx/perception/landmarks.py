@@ -71,6 +71,9 @@ TRACE_MIN_POINTS = 5
 # under this are the vehicle's own arm, not free water.
 CLEAR_ROWS = (0.35, 0.55)
 OWN_BODY_M = 1.0
+# A rim landmark's pixels (perception.toml `rim`) stand this far out of the floor (the front depth
+# is noise-free; the objects on the floor are 4-5 cm tall, so their tops fall below the rim band).
+RIM_MIN_HEIGHT_M = 0.03
 
 
 def backproject(depth: np.ndarray, k: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -160,6 +163,67 @@ def landmark_limits(key: str) -> tuple[float | None, bool]:
   return (None if ext is None else float(ext)), bool(t.get("moving", False))
 
 
+@dataclasses.dataclass(frozen=True)
+class RimShape:
+  """perception.toml `rim`: a low structure on the floor found by its shape in the front depth, not
+  its colour. top_band: (min, max) m, the blob's top (95th-percentile height above the floor).
+  span_band: (min, max) m, its horizontal extent (5th to 95th percentile, north-east)."""
+
+  top_band: tuple[float, float]
+  span_band: tuple[float, float]
+
+
+def landmark_rim(key: str) -> RimShape | None:
+  """The RimShape of a perception.toml landmark with a `rim` table, or None."""
+  t = vocab.data()["landmarks"].get(key, {}).get("rim")
+  if t is None:
+    return None
+  top, span = tuple(map(float, t["top_band_m"])), tuple(map(float, t["span_band_m"]))
+  if not (len(top) == len(span) == 2 and 0 < top[0] < top[1] and 0 < span[0] < span[1]):
+    raise ValueError(f"perception.toml [landmarks.{key}.rim]: need 0 < min < max bands")
+  return RimShape(top, span)
+
+
+def detect_rim(depth, k, t_wf, rim: RimShape, zimg=None) -> tuple[np.ndarray, np.ndarray] | None:
+  """(world position (3,), world points (N, 3)) of a low rim on the floor, or None.
+
+  Candidates are the connected blobs of front-depth pixels standing more than RIM_MIN_HEIGHT_M out
+  of the floor (floor_depth), beyond the vehicle's own arm (OWN_BODY_M) and clear of the image's top
+  and bottom rows (a rock cut by the frame edge can show only its low flank). A blob is kept when
+  its top lies in rim.top_band and its horizontal span in rim.span_band: a rock stands taller, an
+  object on the floor is lower or narrower. The position is the middle of the kept blob's
+  horizontal extent (3rd to 97th percentile), not its median: the near side of a rim fills more
+  pixels than the far side. The largest kept blob wins."""
+  depth = np.asarray(depth)
+  z = world_depth(depth, k, t_wf) if zimg is None else zimg
+  floor = floor_depth(z)
+  if floor is None:
+    return None
+  with np.errstate(invalid="ignore"):
+    mask = np.isfinite(z) & (floor - z > RIM_MIN_HEIGHT_M) & (depth > OWN_BODY_M)
+  n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
+  min_area = int(vocab.segmentation_config()["min_area_px"])
+  h_img = depth.shape[0]
+  for i in 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA], kind="stable"):
+    if stats[i, cv2.CC_STAT_AREA] < min_area:
+      break
+    top_row, rows = stats[i, cv2.CC_STAT_TOP], stats[i, cv2.CC_STAT_HEIGHT]
+    if top_row == 0 or top_row + rows >= h_img:
+      continue
+    blob = labels == i
+    top = float(np.percentile(floor - z[blob], 95))
+    if not rim.top_band[0] <= top <= rim.top_band[1]:
+      continue
+    pts = to_world(t_wf, backproject(depth, k, blob))
+    ne = pts[:, :2]
+    span = float(np.linalg.norm(np.percentile(ne, 95, 0) - np.percentile(ne, 5, 0)))
+    if not rim.span_band[0] <= span <= rim.span_band[1]:
+      continue
+    mid = (np.percentile(ne, 97, 0) + np.percentile(ne, 3, 0)) / 2
+    return np.array([mid[0], mid[1], float(np.median(pts[:, 2]))]), pts
+  return None
+
+
 def landmark_trace_cell(key: str) -> float | None:
   """perception.toml `trace_cell_m` of a landmark (a pipe: its seen surface reported as a trace of
   cells for following it), or None."""
@@ -223,8 +287,12 @@ def detect_points(
   bal, depth, k, t_wf, lm: vocab.LandmarkSpec, above, zimg: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray] | None:
   """(world position (3,), world points (N, 3) of the kept blob, N = 0 when size-ranged), or None.
-  zimg: world_depth of the frame (computed here when None and a depth band applies)."""
+  zimg: world_depth of the frame (computed here when None and a depth band applies). A landmark
+  with a perception.toml `rim` is found by its shape alone (detect_rim), not its colour."""
   depth = np.asarray(depth)
+  rim = landmark_rim(lm.key)
+  if rim is not None:
+    return detect_rim(depth, k, t_wf, rim, zimg)
   colours = landmark_colours(lm.key, lm.colour)
   mask = segment.colour_mask(bal, colours[0], lm.sat_min)
   for c in colours[1:]:

@@ -374,3 +374,58 @@ def test_the_wrist_camera_fits_a_lying_pipe_from_the_top_pregrasp_height(
   f, task, p, a = _top_view_frames(task_id, manipulation.PREGRASP, optics)
   obs, _ = perceptions(task).target(f, key=("top-low", task_id))
   print(f"{task_id} from {manipulation.PREGRASP} m above: {obs['quality']}")
+
+
+def _shallow_view(task_id: str, vehicle_ned, yaw_deg: float):
+  """(Frames, world) of a Shallow task's trial 0 with the vehicle at vehicle_ned heading yaw_deg,
+  rendered in the scene's own water."""
+  from aquacap_mjx.sim import scene
+  from aquacap_mjx.tasks import suite
+
+  task = suite.get_task(task_id)
+  init = suite.trial_init(task, 0)
+  w = rendered.world(task.scene)
+  model, _, _ = suite.apply_trial(w, init)
+  st = suite.reset_trial(w, init, scene.initial_qpos(w.scene, init.objects, vehicle_ned, yaw_deg))
+  r = rendered.renderer(task.scene, None)
+  return jax.device_get(r.render(st.data, jax.random.PRNGKey(0), model)), w
+
+
+def _shallow_perception(instruction: str) -> estimates.Perception:
+  w = rendered.world("shallow")
+  lms = estimates.landmarks_for_scene(w.scene.config, "shallow")
+  return estimates.Perception(instruction, landmarks=lms)
+
+
+@pytest.mark.parametrize(("range_m", "from_deg"), [(1.5, 0.0), (3.0, 100.0), (5.0, 250.0)])
+def test_the_basket_is_found_by_its_rim_in_shallow_water(range_m, from_deg):
+  # The rim has the sand's colour after this water and white balance (agent_results.md sample 2),
+  # so a colour mask finds nothing; its shape in the front depth does. Truth: the scene's basket
+  # landmark (its centre, 5 cm above the floor).
+  import math
+
+  b = np.asarray(rendered.world("shallow").scene.landmarks["basket"], np.float64)
+  a = math.radians(from_deg)
+  v = (b[0] - range_m * math.cos(a), b[1] - range_m * math.sin(a), 2.4)
+  f, _ = _shallow_view("transfer_red_shallow", v, from_deg)
+  out = _shallow_perception("Transfer the red object to the basket").landmarks(f)["basket"]
+  assert out["visible"], out
+  assert np.linalg.norm(np.asarray(out["position"])[:2] - b[:2]) < 0.15, (out["position"], b)
+  assert abs(out["range_m"] - range_m) < 0.5
+
+
+def test_the_basket_is_neither_a_rock_nor_the_orange_pipe():
+  per = _shallow_perception("Pick up the orange pipe")
+  b = np.asarray(rendered.world("shallow").scene.landmarks["basket"], np.float64)
+  # A rock 3 m ahead (scenes.toml: the rock at north -2.5, east 2.0), the basket behind the vehicle.
+  f, _ = _shallow_view("transfer_red_shallow", (0.5, 2.0, 2.4), 180.0)
+  assert not per.landmarks(f)["basket"]["visible"]
+  # The pick task's start view: the orange pipe on the floor ahead, the basket 3.9 m from it and in
+  # view. The basket found is the basket (the colour test found nothing here).
+  f, _, _, pipe, _ = rendered.frames("pick_pipe0_shallow", standoff=None, optics=None)
+  seen = per.landmarks(f)["basket"]
+  assert seen["visible"] and np.linalg.norm(np.asarray(seen["position"])[:2] - b[:2]) < 0.15, seen
+  # Closer, with the pipe filling the view and the basket out of it: no basket.
+  f, _, _, _, _ = rendered.frames("pick_pipe0_shallow", standoff=0.6, optics=None)
+  assert not per.landmarks(f)["basket"]["visible"]
+  assert np.linalg.norm(pipe[:2] - b[:2]) > 3.0
