@@ -12,7 +12,8 @@ suite in a worker subprocess per batch size, under a wall-clock budget, instrume
   agent_host_s       method time minus primitive waits, perception and LLM calls: the agent's own
                      host code (prompting, parsing, validation, sandbox)
 Physics is one thread per running family; the other figures are sums over the env worker threads
-(they overlap one another and the physics), so they are given in thread-seconds beside the run's wall time.
+(they overlap one another and the physics), so they are given in thread-seconds beside the run's
+wall time.
 
 Figures: trials finished, wall s (compile/setup apart), trials/hour, aggregate env-sim-seconds per
 wall second (sum over envs of sim time advanced / wall), and an extrapolation to the paper suite's
