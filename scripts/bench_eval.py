@@ -277,6 +277,7 @@ def _worker(out_dir: Path, cfg: dict) -> int:
     batch=int(cfg["batch"]),
     ticks_per_call=int(cfg.get("ticks_per_call", 1)),
     jobs=int(cfg.get("jobs", 0)),
+    agent_device=cfg.get("agent_device", "auto"),
   )
   res = runner.run_eval(opts, out_dir, quiet=True, trial_batch_cls=TimedTrialBatch)
   stop.set()
@@ -327,10 +328,13 @@ def _paper_extrapolation(recs: list[dict], agg_rate: float) -> dict | None:
   }
 
 
-def bench_one(a, batch: int, base: Path, tpc: int = 1) -> dict:
+def bench_one(a, batch: int, base: Path, tpc: int = 1, agent_device: str = "auto") -> dict:
   d = base / (f"B{batch}" if tpc == 1 else f"B{batch}_K{tpc}")
+  if agent_device != "auto":
+    d = d.with_name(f"{d.name}_{agent_device}")
   cfg = {
     "ticks_per_call": tpc,
+    "agent_device": agent_device,
     "suite": a.suite,
     "tasks": a.tasks.split(",") if a.tasks else None,
     "trials": a.trials,
@@ -366,6 +370,7 @@ def bench_one(a, batch: int, base: Path, tpc: int = 1) -> dict:
   out = {
     "batch": batch,
     "ticks_per_call": tpc,
+    "agent_device": agent_device,
     "jobs": a.jobs,
     "device": (timing.get("meta") or {}).get("device_kind"),
     "cut_by_budget": cut,
@@ -435,6 +440,12 @@ def main() -> int:
     help="scene families run at once, as `aquacap eval --jobs` (0: CPU count + 1; 1: one family "
     "after another, so a budget-cut run measures the first family only)",
   )
+  p.add_argument(
+    "--agent-device",
+    default="auto",
+    help="comma-separated `aquacap eval --agent-device` values (auto, host, sim); every batch "
+    "size and ticks per call runs with each",
+  )
   p.add_argument("--keep", type=Path, help="keep the run folders here (default: a temp folder)")
   p.add_argument("--out", type=Path)
   p.add_argument(
@@ -450,22 +461,27 @@ def main() -> int:
   print(json.dumps(meta), flush=True)
   base = a.keep or Path(tempfile.mkdtemp(prefix="aquacap_bench_eval_"))
   results = []
-  combos = [(int(b), int(k)) for b in a.batches.split(",") for k in a.ticks_per_call.split(",")]
-  for b, k in combos:
-    r = bench_one(a, b, base, k)
+  combos = [
+    (int(b), int(k), ad)
+    for b in a.batches.split(",")
+    for k in a.ticks_per_call.split(",")
+    for ad in a.agent_device.split(",")
+  ]
+  for b, k, ad in combos:
+    r = bench_one(a, b, base, k, ad)
     results.append(r)
     print(json.dumps(r), flush=True)
     if a.out:
       a.out.write_text(json.dumps({"meta": meta, "results": results}, indent=2))
   print(
-    "\n| B | K | trials done | run wall s | trials/h | env-sim-s/s | physics | render+percep | "
+    "\n| B | K | agents | trials done | run wall s | trials/h | env-sim-s/s | physics | render+percep | "
     "LLM | agent host | paper suite (extrapolated) |"
   )
-  print("|---|---|---|---|---|---|---|---|---|---|---|")
+  print("|---|---|---|---|---|---|---|---|---|---|---|---|")
   for r in results:
     ts, ex = r["thread_seconds"], r["paper_extrapolation"] or {}
     print(
-      f"| {r['batch']} | {r['ticks_per_call']} | {r['trials_finished']}{' (cut)' if r['cut_by_budget'] else ''} "
+      f"| {r['batch']} | {r['ticks_per_call']} | {r['agent_device']} | {r['trials_finished']}{' (cut)' if r['cut_by_budget'] else ''} "
       f"| {r['run_wall_s']} | {r['trials_per_hour']} | {r['env_sim_s_per_wall_s']} "
       f"| {ts['physics_s']} s | {ts['render_percep_s']} s | {ts['llm_s']} s "
       f"| {ts['agent_host_s']} s | {ex.get('paper_wall_h', '-')} h |"

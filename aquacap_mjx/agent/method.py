@@ -109,6 +109,10 @@ class _EnvModel:
   """The two model leaves the renderer reads, for one env, read when rendering."""
 
   def __init__(self, backend: Any, env: int) -> None:
+    if hasattr(backend, "env_model"):  # the backend's own copy (host_device's, when it has one)
+      m = backend.env_model(env)
+      self.geom_size, self.geom_rgba = m.geom_size, m.geom_rgba
+      return
     task = getattr(backend, "env_task", None)
     model = getattr(task, "model", None)
     if model is None:

@@ -79,6 +79,11 @@ class EvalOptions:
   jobs: scene families run at once, each its own TrialBatch on its own threads (0: automatic, see
   family_jobs; not config: a trial depends on its own env's commands only). The CLI's default is
   0; the library's is 1 (scripts/bench_eval.py reads the stepper as one thread).
+  agent_device: where the agents' own JAX work runs (their row reads, IK, rendering, perception):
+  "host" the (last) CPU device, with the batch mirrored there after every tick (robot/stepper.py's
+  host_device) and the process's default device set to it for the run; "sim" the batch's own
+  device; "auto" host when the default device is not a CPU, else sim. Not config: the placement
+  changes round-off only.
   """
 
   suite: str = "smoke"
@@ -96,6 +101,24 @@ class EvalOptions:
   after_s: float = 10.0
   part: tuple[int, int] | None = None
   jobs: int = 1
+  agent_device: str = "auto"
+
+
+AGENT_DEVICES = ("auto", "host", "sim")
+
+
+def agent_device(choice: str) -> Any:
+  """The jax Device the agents' JAX work runs on for EvalOptions.agent_device, None for the batch's
+  own device."""
+  import jax
+
+  if choice not in AGENT_DEVICES:
+    raise EvalError(f"--agent-device must be one of {', '.join(AGENT_DEVICES)}, got {choice!r}")
+  if choice == "sim" or (choice == "auto" and jax.devices()[0].platform == "cpu"):
+    return None
+  # An accelerator's host has one CPU device. A process of several CPU devices (forced host
+  # devices, as the tests run) puts its batch on the first: the last keeps the agents off it.
+  return jax.devices("cpu")[-1]
 
 
 def select_trials(opts: EvalOptions) -> list[tuple[suite_lib.TaskSpec, int]]:
@@ -482,11 +505,12 @@ class EvalResult:
   runner_errors: list[str] = dataclasses.field(default_factory=list)
 
 
-def _device_info(mesh: Any) -> dict[str, Any]:
+def _device_info(mesh: Any, agent_dev: Any = None) -> dict[str, Any]:
   import jax
 
   d = jax.devices()[0]
   info = {"platform": d.platform, "device_kind": d.device_kind, "count": jax.device_count()}
+  info["agent_device"] = "sim" if agent_dev is None else str(agent_dev)
   if mesh is not None:
     from aquacap_mjx.sim import sharding
 
@@ -616,6 +640,7 @@ def run_eval(
     raise EvalError("--jobs must be >= 0 (0: automatic)")
   if opts.estimates not in ("auto", "privileged"):
     raise EvalError("--estimates must be auto or privileged")
+  agent_dev = agent_device(opts.agent_device)
   out_dir = Path(out_dir)
   planned = plan_trials(opts)
   order = [(t.id, i) for t, i in planned]
@@ -633,7 +658,9 @@ def run_eval(
   client = CountingClient(inner) if inner is not None else None
   # The method first: a config it refuses leaves DIR as it was (no run.json to block a fixed rerun).
   method = build_method(opts, factory, takes, client)
-  st = store_lib.RunStore(out_dir).open(config, session_metadata(opts, _device_info(mesh)))
+  st = store_lib.RunStore(out_dir).open(
+    config, session_metadata(opts, _device_info(mesh, agent_dev))
+  )
   rep = st.load_report
   if rep.torn_bytes and not quiet:
     print(
@@ -700,6 +727,7 @@ def run_eval(
       settle_s=opts.settle_s,
       after_s=opts.after_s,
       **({"ticks_per_call": opts.ticks_per_call} if opts.ticks_per_call != 1 else {}),
+      **({"host_device": agent_dev} if opts.agent_device != "auto" else {}),
     )
     if mesh is not None and tb.num_envs % sharding.num_shards(mesh) == 0:
       _shard_trial_batch(tb, mesh)
@@ -715,9 +743,17 @@ def run_eval(
       timing["run_s"] += time.monotonic() - tr
       ran += len(items)
 
+  import jax
+
+  # Whatever the agents make without a device (keys, arrays from numpy, the family's World and so
+  # its model) is then on the host too, so no op of theirs waits in the accelerator's queue.
+  default_dev = jax.config.jax_default_device
+  if agent_dev is not None:
+    jax.config.update("jax_default_device", agent_dev)
   try:
     run_families(schedule(pending), run_family, jobs=opts.jobs, stopping=stopping)
   finally:
+    jax.config.update("jax_default_device", default_dev)
     stopping.set()
     prog.close()
     wall = time.monotonic() - t0
@@ -797,6 +833,13 @@ def register(sub) -> None:
     default=0,
     help="scene families run at once in this process (0: CPU count + 1; not config)",
   )
+  p.add_argument(
+    "--agent-device",
+    default="auto",
+    choices=AGENT_DEVICES,
+    help="where the agents' JAX work (IK, rendering, perception) runs: host (CPU, the batch "
+    "mirrored there each tick), sim (the batch's device), auto (host when on an accelerator)",
+  )
   p.add_argument("--shard", action="store_true", help="split the envs over all local devices")
   p.add_argument("--out", type=Path, required=True)
   p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -829,6 +872,7 @@ def run(args) -> int:
     ticks_per_call=args.ticks_per_call,
     part=args.part,
     jobs=args.jobs,
+    agent_device=args.agent_device,
   )
   try:
     res = run_eval(opts, args.out, quiet=args.quiet, shard=args.shard)

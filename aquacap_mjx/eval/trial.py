@@ -412,7 +412,7 @@ class TrialBatch:
   factory(batch, env) -> EstimateSource (e.g. perception). batch_size: envs (default: one per
   trial; fewer refills envs from the queue). tick_s: stepper tick. settle_s: sim time before
   publication. after_s: the grader's hold after the method returns. world: a World of the family
-  (default: family_world).
+  (default: family_world). host_device: where each env's agent reads its rows (MjxBatchBackend).
   """
 
   def __init__(
@@ -427,6 +427,7 @@ class TrialBatch:
     world: world_lib.World | None = None,
     trajectory_dt: float | None = 1.0,
     ticks_per_call: int = 1,
+    host_device: Any = "auto",
   ):
     self.trials = _trial_list(trials)
     self.trajectory_dt = trajectory_dt
@@ -466,6 +467,7 @@ class TrialBatch:
       env_task=env_task,
       monitor=st.Monitor(self.monitor.update, self.monitor.done, ms0),
       ticks_per_call=ticks_per_call,
+      host_device=host_device,
     )
     for e in range(self.num_envs):
       self.backend.close(e, "not started")

@@ -8,6 +8,8 @@ the set-point force limit. The control laws themselves live in aquacap_mjx/contr
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax.numpy as jp
 import numpy as np
 
@@ -28,9 +30,10 @@ def make_backend(
   env_task: st.EnvTask | None = None,
   monitor: st.Monitor | None = None,
   ticks_per_call: int = 1,
+  host_device: Any = "auto",
 ):
-  """An MjxBatchBackend whose envs run the project's controllers (trial arguments: see
-  MjxBatchBackend)."""
+  """An MjxBatchBackend whose envs run the project's controllers (trial arguments and host_device:
+  see MjxBatchBackend)."""
   cfg = veh_ctl.default_config()
   vp = veh_ctl.vehicle_params(w)
   has_arm = "alpha_e" in [w.mj_model.joint(i).name for i in range(w.mj_model.njnt)]
@@ -78,6 +81,7 @@ def make_backend(
     seed=seed,
     initial_state=initial_state,
     env_task=env_task,
+    host_device=host_device,
     monitor=monitor,
     ticks_per_call=ticks_per_call,
   )

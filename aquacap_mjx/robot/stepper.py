@@ -268,6 +268,14 @@ class MjxBatchBackend:
   stepper's share of the GIL) drop by up to that factor; the cost is that a finished command is
   seen at the end of the call, up to ticks_per_call - 1 ticks of wall time later. `ticks` counts
   calls.
+
+  host_device: where the per-env reads (env_data, env_model) live. With the batch on an
+  accelerator, an env thread's small jitted op (a row read, an IK iteration, a render) placed
+  there waits in the device's one compute stream behind the stepper's call, up to a whole call per
+  op. So after every tick the batch's mjx.Data is mirrored onto host_device (one device-to-host
+  copy, ~70 kB an env), and env_data / env_model serve rows of that mirror, committed there: the
+  env's own jitted work then runs on the host. "auto" (default): the first CPU device when the
+  batch is not on a CPU, else None (no mirror: rows are read from the batch itself).
   """
 
   # Batched (leading env axis) attributes; sharding helpers place these over devices.
@@ -289,6 +297,7 @@ class MjxBatchBackend:
     env_task: EnvTask | None = None,
     monitor: Monitor | None = None,
     ticks_per_call: int = 1,
+    host_device: Any = "auto",
   ):
     if num_envs < 1:
       raise ValueError("num_envs must be at least 1")
@@ -321,11 +330,20 @@ class MjxBatchBackend:
     # committed initial_state (tasks.suite commits trial states) beside the uncommitted controller
     # state jit returns above made the second tick trace, lower and compile the whole tick again
     # (measured: two ~90 s compiles of the same tick per scene family on a cold cache).
+    # The set-points, commands and task leaves go there too: a process whose default device is
+    # the host (eval/runner.py's agent_device) would otherwise hand them to every call uncommitted.
     leaf = jax.tree_util.tree_leaves(self.wstate)[0]
     dev = next(iter(leaf.devices())) if isinstance(leaf, jax.Array) else jax.devices()[0]
-    self.wstate, self.cstate, self.mstate = jax.device_put(
-      (self.wstate, self.cstate, self.mstate), dev
+    placed = (self.wstate, self.cstate, self.mstate, self.setpoints, self.commands, self.env_task)
+    placed = jax.device_put(placed, dev)
+    self.wstate, self.cstate, self.mstate, self.setpoints, self.commands, self.env_task = placed
+    self.host_device = resolve_host_device(host_device, dev)
+    self._host_model = (
+      None if self.host_device is None else jax.device_put(world.mjx_model, self.host_device)
     )
+    self._host_data: Any = None
+    self._host_task_src: Any = None
+    self._host_task_model: Any = None
     self._boat = world.scene.boat_mocap
     self._tick = jax.jit(jax.vmap(self._env_tick))
     self._multi = jax.jit(self._multi_tick)
@@ -356,6 +374,7 @@ class MjxBatchBackend:
       }
       if boat >= 0:
         out["boat"] = d.mocap_pos[:, boat] * jp.asarray(frames.F.diagonal())
+        out["boat_quat_nwu"] = d.mocap_quat[:, boat]
       return out
 
     # What the host reads of every env after a tick, in one jitted call and one transfer.
@@ -487,10 +506,19 @@ class MjxBatchBackend:
   )
 
   def _refresh_host_state(self) -> None:
+    """The host copies of every env's state (under the lock, after a tick or a row rewrite)."""
     # "objects" and "boat" are privileged: only PrivilegedEstimates and the grader read them.
     h = jax.device_get(self._host_arrays(self.wstate, self.setpoints))
     for i in range(self.num_envs):
       self._host_state[i] = {k: np.asarray(v[i]) for k, v in h.items()}
+    if self.host_device is None:
+      return
+    # Enqueued now, between this call and the next: the copy does not wait behind a tick.
+    self._host_data = jax.device_put(self.wstate.data, self.host_device)
+    model = None if self.env_task is None else self.env_task.model
+    if model is not self._host_task_src:  # rewritten only when a trial loads
+      self._host_task_src = model
+      self._host_task_model = jax.device_put(model, self.host_device)
 
   def sim_time(self, env: int) -> float:
     return float(self._host_state[self._env(env)]["time"])
@@ -502,9 +530,8 @@ class MjxBatchBackend:
     """(7,) NED position and body->NED quaternion of a scene object (privileged), None if absent.
     "boat" names the surface boat (position only meaningful; level, quaternion from its yaw)."""
     if name == "boat" and "boat" in self._host_state[self._env(env)]:
-      with self._lock:
-        q = np.asarray(self.wstate.data.mocap_quat)[env, self._boat]
-      return np.concatenate([self._host_state[env]["boat"], frames_quat_nwu_to_ned(q)])
+      h = self._host_state[env]
+      return np.concatenate([h["boat"], frames_quat_nwu_to_ned(h["boat_quat_nwu"])])
     if name not in self.object_names:
       return None
     return np.asarray(
@@ -512,20 +539,23 @@ class MjxBatchBackend:
     )
 
   def env_data(self, env: int) -> Any:
-    """The single mjx.Data of env (a consistent snapshot, taken under the lock)."""
+    """The single mjx.Data of env (a consistent snapshot, taken under the lock), on host_device
+    when there is one."""
     env = self._env(env)
-    with self._lock:
-      data = self.wstate.data  # immutable arrays: slicing needs no lock
+    with self._lock:  # immutable arrays: slicing needs no lock
+      data = self.wstate.data if self.host_device is None else self._host_data
     return take_row(data, env)
 
   def env_model(self, env: int) -> Any:
-    """The mjx.Model of env: the family's model with the env's task leaves (object sizes, colours)."""
+    """The mjx.Model of env: the family's model with the env's task leaves (object sizes, colours),
+    on host_device when there is one."""
     env = self._env(env)
+    base = self.world.mjx_model if self.host_device is None else self._host_model
     if self.env_task is None:
-      return self.world.mjx_model
+      return base
     with self._lock:
-      model = self.env_task.model
-    return scene.vary_mjx_model(self.world.mjx_model, take_row(model, env))
+      model = self.env_task.model if self.host_device is None else self._host_task_model
+    return scene.vary_mjx_model(base, take_row(model, env))
 
   def monitor_state(self, env: int) -> Any:
     """The env's monitor state as numpy arrays (None without a monitor)."""
@@ -737,6 +767,18 @@ class MjxBatchBackend:
       self._thread = None
     for env, (fut, t0) in pending:
       fut.set_result(CommandResult("cancelled", self.sim_time(env), self.sim_time(env) - t0, {}))
+
+
+def resolve_host_device(host_device: Any, sim_device: Any) -> Any:
+  """MjxBatchBackend's host_device: "auto" is the first CPU device when the batch's device is not a
+  CPU, else None; None or a jax Device is taken as given."""
+  if isinstance(host_device, str):
+    if host_device != "auto":
+      raise ValueError(f'host_device must be "auto", None or a jax Device, got {host_device!r}')
+    return None if sim_device.platform == "cpu" else jax.devices("cpu")[0]
+  if host_device is not None and not isinstance(host_device, jax.Device):
+    raise ValueError(f'host_device must be "auto", None or a jax Device, got {host_device!r}')
+  return host_device
 
 
 def frames_quat_nwu_to_ned(q_nwu: np.ndarray) -> np.ndarray:

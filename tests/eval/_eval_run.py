@@ -36,6 +36,29 @@ def test_look(api, ctx):
   return {"seen": seen}
 
 
+def test_arm_look(api, ctx):
+  """test_look with the arm: looks, reads the gripper, moves the grasp centre (inverse kinematics
+  on the env's row), looks again. Also says where the env's row and an array it makes itself live
+  (eval/runner.py's agent_device)."""
+  import jax.numpy as jp
+
+  ctx.estimates.use_task(ctx.task, ctx.trial_seed)
+  seen = [ctx.observe()]
+  grip = api.gripper_state()
+  r = api.move_end_effector(0.55, 0.0, 0.3, timeout=6.0)
+  seen.append(ctx.observe())
+  row = ctx.backend.env_data(ctx.env)
+  return {
+    "seen": seen,
+    "gripper": grip,
+    "reach": {"ok": r.ok, "reason": r.reason, "data": r.data},
+    "devices": {
+      "row": sorted(str(d) for d in row.qpos.devices()),
+      "made": sorted(str(d) for d in jp.zeros(()).devices()),
+    },
+  }
+
+
 def _test_look_factory():
   from aquacap_mjx.agent.method import perception_factory
 
@@ -43,9 +66,17 @@ def _test_look_factory():
   return test_look
 
 
+def _test_arm_look_factory():
+  from aquacap_mjx.agent.method import perception_factory
+
+  test_arm_look.estimates = perception_factory("geometric")
+  return test_arm_look
+
+
 def register() -> None:
   trial.register_method("test-step", lambda: test_step)
   trial.register_method("test-look", _test_look_factory)
+  trial.register_method("test-arm-look", _test_arm_look_factory)
 
 
 # Short trial clock: the tests check bookkeeping, not the tasks' outcomes. The paper suite, so any

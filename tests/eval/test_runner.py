@@ -219,3 +219,28 @@ def test_cli_refuses_bad_options(tmp_path, capsys):
   assert cli.main(args) == 2
   assert "is not a PPO run directory" in capsys.readouterr().err
   assert not (tmp_path / "run.json").exists()
+
+
+@pytest.mark.slow
+def test_agents_on_the_host_device_run_off_the_batch_and_give_the_same_trials(tmp_path):
+  # 2 forced host devices: the batch on the first, agent_device "host" puts the agents' rows and
+  # their own arrays on the last (the CPU beside an accelerator); rendering, the gripper readout
+  # and the inverse kinematics then run there. The trials match the agents run on the batch's
+  # device (the default on CPU) to round-off.
+  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+  over = {"trials": 2, "method": "test-arm-look"}
+  runs = {}
+  for where in ("host", "sim"):
+    d = tmp_path / where
+    assert _run(d, env, agent_device=where, **over)["complete"]
+    devices = json.loads((d / "run.json").read_text())["sessions"][0]["devices"]
+    runs[where] = (devices, _lines(d))
+  assert runs["host"][0]["agent_device"] == "cpu:1" and runs["sim"][0]["agent_device"] == "sim"
+  seen = {}
+  for where, (_, recs) in runs.items():
+    assert [r["success"] is not None for r in recs] == [True, True]
+    seen[where] = [r["log"]["result"].pop("devices") for r in recs]
+    assert all(r["log"]["result"]["reach"]["ok"] for r in recs)
+  assert seen["host"] == [{"row": ["cpu:1"], "made": ["cpu:1"]}] * 2
+  assert seen["sim"] == [{"row": ["cpu:0"], "made": ["cpu:0"]}] * 2
+  _same_trials(runs["host"][1], runs["sim"][1], rtol=ROUNDOFF)

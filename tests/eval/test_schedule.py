@@ -148,3 +148,13 @@ def test_ticks_per_call_is_config_only_when_not_one():
   assert "ticks_per_call" not in base["trial_clock"]
   more = runner.run_config(runner.EvalOptions(suite="smoke", ticks_per_call=8), {})
   assert more["trial_clock"] == dict(base["trial_clock"], ticks_per_call=8)
+
+
+def test_agent_device_choices():
+  import jax
+
+  assert runner.agent_device("sim") is None
+  assert runner.agent_device("auto") is None  # on a CPU the batch is already on the host
+  assert runner.agent_device("host") == jax.devices("cpu")[-1]
+  with pytest.raises(runner.EvalError, match="--agent-device"):
+    runner.agent_device("gpu")

@@ -221,6 +221,34 @@ def test_env_data_is_that_envs_row(backend):
     backend.env_data(B)
 
 
+def test_host_mirror_follows_every_tick(open_water_world):
+  # A mirror on the (only) CPU device: after each tick env_data serves the new row, committed
+  # there, and env_model the family's model; the batch itself is not touched.
+  cpu = jax.devices("cpu")[0]
+  b = _make(open_water_world, host_device=cpu)
+  assert b.host_device == cpu
+  b.post(0, {"vehicle_pos": [0.3, 0.0, 0.0]}, st.VEHICLE, timeout_s=5.0)
+  for _ in range(2):
+    before = np.asarray(b.env_data(0).qpos)
+    b.tick()
+    d = b.env_data(0)
+    assert d.qpos.committed and d.qpos.devices() == {cpu}
+    np.testing.assert_array_equal(np.asarray(d.qpos), np.asarray(b.wstate.data.qpos[0]))
+    assert not np.array_equal(np.asarray(d.qpos), before)  # the env moved and the mirror with it
+  m = b.env_model(0)
+  assert m.geom_size.devices() == {cpu}
+  np.testing.assert_array_equal(m.geom_size, np.asarray(open_water_world.mjx_model.geom_size))
+
+
+def test_host_device_refuses_what_is_not_a_device(open_water_world):
+  cpu = jax.devices("cpu")[0]
+  assert st.resolve_host_device("auto", cpu) is None  # the batch is already on the host
+  assert st.resolve_host_device(None, cpu) is None
+  for bad in ("cpu", 0, "gpu"):
+    with pytest.raises(ValueError, match="host_device"):
+      st.resolve_host_device(bad, cpu)
+
+
 def test_several_ticks_per_call_give_each_env_its_single_tick_states(open_water_world):
   # The same commands on a backend ticking one tick per call and one running up to 7 ticks per
   # call: each env stops at the tick that ends its command, so results and states agree (the
