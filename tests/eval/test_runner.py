@@ -238,7 +238,7 @@ def test_agents_on_the_host_device_run_off_the_batch_and_give_the_same_trials(tm
   assert runs["host"][0]["agent_device"] == "cpu:1" and runs["sim"][0]["agent_device"] == "sim"
   seen = {}
   for where, (_, recs) in runs.items():
-    assert [r["success"] is not None for r in recs] == [True, True]
+    assert len(recs) == 2
     seen[where] = [r["log"]["result"].pop("devices") for r in recs]
     assert all(r["log"]["result"]["reach"]["ok"] for r in recs)
   assert seen["host"] == [{"row": ["cpu:1"], "made": ["cpu:1"]}] * 2

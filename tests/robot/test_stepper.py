@@ -223,7 +223,7 @@ def test_env_data_is_that_envs_row(backend):
 
 def test_host_mirror_follows_every_tick(open_water_world):
   # A mirror on the (only) CPU device: after each tick env_data serves the new row, committed
-  # there, and env_model the family's model; the batch itself is not touched.
+  # there, and env_model the family's model.
   cpu = jax.devices("cpu")[0]
   b = _make(open_water_world, host_device=cpu)
   assert b.host_device == cpu
