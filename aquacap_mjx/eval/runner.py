@@ -80,8 +80,8 @@ class EvalOptions:
   family_jobs; not config: a trial depends on its own env's commands only). The CLI's default is
   0; the library's is 1 (scripts/bench_eval.py reads the stepper as one thread).
   agent_device: where the agents' own JAX work runs (their row reads, IK, rendering, perception):
-  "host" the (last) CPU device, with the batch mirrored there after every tick (robot/stepper.py's
-  host_device) and the process's default device set to it for the run; "sim" the batch's own
+  "host" the CPU (robot/stepper.py's host_cpu), with the batch mirrored there after every tick
+  (its host_device) and the process's default device set to it for the run; "sim" the batch's own
   device; "auto" host when the default device is not a CPU, else sim. Not config: the placement
   changes round-off only.
   """
@@ -112,13 +112,15 @@ def agent_device(choice: str) -> Any:
   own device."""
   import jax
 
+  from aquacap_mjx.robot import stepper
+
   if choice not in AGENT_DEVICES:
     raise EvalError(f"--agent-device must be one of {', '.join(AGENT_DEVICES)}, got {choice!r}")
-  if choice == "sim" or (choice == "auto" and jax.devices()[0].platform == "cpu"):
+  if choice == "sim":
     return None
-  # An accelerator's host has one CPU device. A process of several CPU devices (forced host
-  # devices, as the tests run) puts its batch on the first: the last keeps the agents off it.
-  return jax.devices("cpu")[-1]
+  if choice == "host":
+    return stepper.host_cpu()
+  return stepper.resolve_host_device("auto", jax.devices()[0])
 
 
 def select_trials(opts: EvalOptions) -> list[tuple[suite_lib.TaskSpec, int]]:
@@ -727,7 +729,7 @@ def run_eval(
       settle_s=opts.settle_s,
       after_s=opts.after_s,
       **({"ticks_per_call": opts.ticks_per_call} if opts.ticks_per_call != 1 else {}),
-      **({"host_device": agent_dev} if opts.agent_device != "auto" else {}),
+      host_device=agent_dev,
     )
     if mesh is not None and tb.num_envs % sharding.num_shards(mesh) == 0:
       _shard_trial_batch(tb, mesh)

@@ -274,8 +274,8 @@ class MjxBatchBackend:
   there waits in the device's one compute stream behind the stepper's call, up to a whole call per
   op. So after every tick the batch's mjx.Data is mirrored onto host_device (one device-to-host
   copy, ~70 kB an env), and env_data / env_model serve rows of that mirror, committed there: the
-  env's own jitted work then runs on the host. "auto" (default): the first CPU device when the
-  batch is not on a CPU, else None (no mirror: rows are read from the batch itself).
+  env's own jitted work then runs on the host. "auto" (default): host_cpu() when the batch is
+  not on a CPU, else None (no mirror: rows are read from the batch itself).
   """
 
   # Batched (leading env axis) attributes; sharding helpers place these over devices.
@@ -769,13 +769,20 @@ class MjxBatchBackend:
       fut.set_result(CommandResult("cancelled", self.sim_time(env), self.sim_time(env) - t0, {}))
 
 
+def host_cpu() -> Any:
+  """The CPU device the agents' work goes to. An accelerator's host has one. A process of several
+  CPU devices (forced host devices, as the tests run) puts its batch on the first: the last keeps
+  the agents off it."""
+  return jax.devices("cpu")[-1]
+
+
 def resolve_host_device(host_device: Any, sim_device: Any) -> Any:
-  """MjxBatchBackend's host_device: "auto" is the first CPU device when the batch's device is not a
-  CPU, else None; None or a jax Device is taken as given."""
+  """MjxBatchBackend's host_device: "auto" is host_cpu() when the batch's device is not a CPU,
+  else None; None or a jax Device is taken as given."""
   if isinstance(host_device, str):
     if host_device != "auto":
       raise ValueError(f'host_device must be "auto", None or a jax Device, got {host_device!r}')
-    return None if sim_device.platform == "cpu" else jax.devices("cpu")[0]
+    return None if sim_device.platform == "cpu" else host_cpu()
   if host_device is not None and not isinstance(host_device, jax.Device):
     raise ValueError(f'host_device must be "auto", None or a jax Device, got {host_device!r}')
   return host_device
