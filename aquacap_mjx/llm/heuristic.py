@@ -46,6 +46,9 @@ APPROACH_STANDOFF_M = 0.8
 # Range (3-D, camera to target) that counts as "at arm's reach" for starting an alignment: the
 # approach keeps the vehicle's depth, so a floor target about 1 m below adds to the standoff.
 APPROACH_RANGE_M = 1.8
+# An approach that stalls this close to the floor (vehicle.altitude_m) may have the arm's jaws on
+# it: a corrected approach first rises to here (the approach primitive's own lowest altitude).
+APPROACH_FLOOR_CLEARANCE_M = 0.35
 NAV_STANDOFF_M = 1.0
 NAV_LEG_M = 3.0  # longest leg toward a navigation goal before re-estimating it
 NAV_ARRIVED_M = 1.6  # range to a navigation landmark that counts as arrived
@@ -447,8 +450,7 @@ def _program(action: dict[str, Any], obs: dict[str, Any], sigs, cons, instructio
     low = task_kind(instruction)[0] == "inspect"
     _search(w, lm if lm in lms else tname, budget, PIPE_SEARCH_ALTITUDE_M if low else None)
   elif name == "approach_target":
-    standoff = float(cons.get("standoff", APPROACH_STANDOFF_M))
-    w.call("approach_target", name=tname, standoff=standoff, timeout=budget)
+    _approach(w, obs, tname, cons, budget)
   elif name == "stabilise":
     w.call("hold_station", min(5.0, budget))
   elif name == "align_gripper":
@@ -616,6 +618,30 @@ def _program(action: dict[str, Any], obs: dict[str, Any], sigs, cons, instructio
   return w.text()
 
 
+def _approach(w: _Writer, obs: dict[str, Any], tname: str, cons: dict[str, Any], budget: float):
+  """Approach to the standoff; with corrections, first rise clear of the floor (clear_floor_m), and
+  accept an approach that stalls short of its goal with the target already within reach
+  (accept_in_reach: the goal is a point near a target that the vehicle may be pushing)."""
+  standoff = float(cons.get("standoff", APPROACH_STANDOFF_M))
+  clear = float(cons.get("clear_floor_m", 0.0) or 0.0)
+  alt = (obs.get("vehicle") or {}).get("altitude_m")
+  if clear > 0 and isinstance(alt, int | float) and alt < clear - 0.02:
+    w.call("move_relative", down=-round(clear - float(alt), 3), timeout=min(20.0, budget / 4))
+    budget -= min(20.0, budget / 4)
+  accept = bool(cons.get("accept_in_reach")) and w.has("hold_station") and w.has("target")
+  w.call(
+    "approach_target",
+    name=tname,
+    standoff=standoff,
+    timeout=max(budget - 5.0, 1.0) if accept else budget,
+  )
+  if accept:
+    w.raw("if not r.ok:")
+    w.raw(f"  t = target({tname!r})")
+    w.raw(f'  if t["visible"] and t["range_m"] is not None and t["range_m"] <= {APPROACH_RANGE_M}:')
+    w.raw("    r = hold_station(2.0)")
+
+
 def _standing(axis: Any) -> bool:
   """An axis within 45 degrees of vertical: a standing target, taken from the side."""
   return bool(axis) and abs(float(axis[2])) >= math.cos(math.radians(45.0))
@@ -772,7 +798,25 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
       "reach the action's preconditions first (approach or re-align)",
       {},
     )
-  if not t_after.get("visible") and not name.startswith(("goto_", "locate_")):
+  reason = str((result.get("last_result") or {}).get("reason", ""))
+  down = used.get("move_relative", {}).get("down", 0.0)
+  rose = float(cons.get("align_gripper.rise_m", 0.0) or 0.0) > 0 or (_num(down) and down < 0)
+  if name == "align_gripper" and rose and not t_after.get("visible"):
+    # Rising (the second out-of-reach correction) put the target below the front camera's view:
+    # take that back and go on to the next escalation, an alignment from above the target.
+    h = _align_height(cons)
+    return out(
+      "view_lost_after_rise",
+      "the vehicle rose before aligning and the target left the cameras' view",
+      "replan",
+      "do not rise before aligning; align above the target, then lower the gripper onto it",
+      {"align_gripper.rise_m": 0.0, "align_gripper.height": h, "grasp_target.from_height": h},
+    )
+  # With the gripper around the target or holding it, neither camera sees it (the wrist camera is
+  # inside its minimum range, the arm hides it from the front camera): after a grasp or a lift, an
+  # unseen target is expected and the gripper's state tells what happened.
+  blind = name in ("grasp_target", "lift_target")
+  if not t_after.get("visible") and not blind and not name.startswith(("goto_", "locate_")):
     return out(
       "target_lost",
       "the target is no longer visible after the action",
@@ -780,7 +824,6 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
       "search for the target, then approach and align again",
       {},
     )
-  reason = str((result.get("last_result") or {}).get("reason", ""))
   if name == "align_gripper" and ("unreachable" in reason or "pre-grasp" in reason):
     # The arm could not reach the pose it was sent to; the primitive re-plans the vehicle pose
     # from the current estimate, so first retry it as it is (drift changes the geometry), then
@@ -806,7 +849,7 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
       )
     # Still out of reach: align to a point above the target (a different arm pose), and let the
     # grasp bring the grasp centre down to the target before closing.
-    h = round(min(float(cons.get("align_gripper.height", 0.0) or 0.0) + 0.05, 0.15), 3)
+    h = _align_height(cons)
     return out(
       "out_of_reach",
       f"the arm still could not reach the target ({reason[:100]})",
@@ -853,6 +896,25 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
       {},
     )
   if name == "approach_target":
+    rng = t_after.get("range_m")
+    if t_after.get("visible") and _num(rng) and rng <= APPROACH_RANGE_M:
+      # In reach, but the approach did not settle at its goal (stuck on the floor, or chasing a
+      # target it pushes): another, shorter standoff would stall the same way.
+      alt = (after.get("vehicle") or {}).get("altitude_m")
+      low = _num(alt) and alt < APPROACH_FLOOR_CLEARANCE_M - 0.05
+      corr: dict[str, Any] = {"accept_in_reach": True}
+      if low:
+        corr["clear_floor_m"] = APPROACH_FLOOR_CLEARANCE_M
+      return out(
+        "stalled_in_reach",
+        f"the target is within reach ({rng:.2f} m) but the approach stopped short of its goal "
+        f"({reason or status})"
+        + (f", {alt:.2f} m above the floor (the arm may be on it)" if low else ""),
+        "local",
+        ("rise clear of the floor, then " if low else "")
+        + "approach again and accept ending within reach",
+        corr,
+      )
     prev = float(
       cons.get(
         "approach_target.standoff",
@@ -893,6 +955,15 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
     "revise the plan from the current state",
     {},
   )
+
+
+def _num(v: Any) -> bool:
+  return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _align_height(cons: dict[str, Any]) -> float:
+  """The next height above the target to align to (+5 cm on what was tried, at most 15 cm)."""
+  return round(min(float(cons.get("align_gripper.height", 0.0) or 0.0) + 0.05, 0.15), 3)
 
 
 def _moved(before: dict[str, Any], after: dict[str, Any]) -> float | None:

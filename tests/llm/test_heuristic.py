@@ -13,10 +13,12 @@ import pytest
 
 from aquacap_mjx.agent import apiref, prompts
 from aquacap_mjx.agent.plan import parse_plan
+from aquacap_mjx.agent.sandbox import run_program
 from aquacap_mjx.agent.validate import validate_program
 from aquacap_mjx.llm import heuristic
 from aquacap_mjx.llm.heuristic import HeuristicClient, api_signatures, task_kind
 from aquacap_mjx.llm.protocol import ChatClient
+from aquacap_mjx.robot.api import Result
 from aquacap_mjx.tasks import suite
 
 REFERENCE = apiref.render_reference()
@@ -135,12 +137,15 @@ def test_constraints_change_the_program():
   assert "p[2] + 0.0300" in deeper and "frame='world'" in deeper
 
 
-def _diagnosis(action_name, obs_after, constraints, status="ok"):
+def _diagnosis(action_name, obs_after, constraints, status="ok", reason=None, program=None):
   action = {"name": action_name, "goal": "g", "time_budget_s": 30.0}
   ver = {"passed": False, "checks": [{"name": "post: gripper.holding is_true", "passed": False,
                                       "evidence": "gripper.holding = False (want true)"}]}  # fmt: skip
-  msgs = prompts.diagnosis(action, "r = close_gripper()\n", {"status": status, "ok": False},
-                           ver, _obs(), obs_after, constraints, [])  # fmt: skip
+  result = {"status": status, "ok": False}
+  if reason is not None:
+    result["last_result"] = {"ok": False, "reason": reason}
+  msgs = prompts.diagnosis(action, program or "r = close_gripper()\n", result, ver, _obs(),
+                           obs_after, constraints, [])  # fmt: skip
   return json.loads(HeuristicClient().answer("diagnosis", msgs))
 
 
@@ -157,6 +162,107 @@ def test_diagnosis_escalates_from_the_evidence():
   assert lost["cause"] == "target_lost" and lost["repair"] == "replan"
   crash = _diagnosis("approach_target", _obs(), {}, status="error")
   assert crash["repair"] == "local"
+
+
+def test_an_unseen_target_after_a_grasp_or_a_lift_is_not_a_lost_target():
+  """The gripper around the target hides it from both cameras (sample 5 of agent_results.md: a
+  grasp on nothing and slips were diagnosed target_lost, so the grasp was never corrected)."""
+  nothing = _diagnosis("grasp_target", _obs(visible=False), {},
+                       reason="closed on nothing: no object between the jaws")  # fmt: skip
+  assert nothing["cause"] == "closed_on_nothing"
+  # (the axis of the estimate before the grasp: a lying target, corrected downwards)
+  assert nothing["correction"]["constraints"] == {"grasp_target.lower_m": 0.015}
+  slip = _diagnosis("lift_target", _obs(visible=False, holding=False),
+                    {"grasp_target.lower_m": 0.015})  # fmt: skip
+  assert slip["cause"] == "slipped" and slip["repair"] == "replan"
+  assert slip["correction"]["constraints"] == {"grasp_target.lower_m": 0.03}
+  # Any other action that ends with the target out of view has lost it.
+  assert _diagnosis("approach_target", _obs(visible=False), {})["cause"] == "target_lost"
+
+
+def test_a_rise_that_loses_the_target_is_taken_back():
+  """Rising before the alignment (the second out-of-reach correction) can put a floor target
+  below the front camera's view: the next correction drops the rise and aligns from above."""
+  d = _diagnosis("align_gripper", _obs(visible=False), {"align_gripper.rise_m": 0.3,
+                 "approach_target.standoff": 0.65}, reason="target not visible",
+                 program="r = move_relative(down=-0.3, timeout=20.0)\nr = open_gripper()\n")  # fmt: skip
+  assert d["cause"] == "view_lost_after_rise" and d["repair"] == "replan"
+  assert d["correction"]["constraints"] == {
+    "align_gripper.rise_m": 0.0, "align_gripper.height": 0.05, "grasp_target.from_height": 0.05,
+  }  # fmt: skip
+  # Without a rise, an alignment that loses the target has lost it.
+  lost = _diagnosis("align_gripper", _obs(visible=False), {}, reason="target not visible")
+  assert lost["cause"] == "target_lost"
+
+
+def _stalled_obs(altitude):
+  o = _obs()
+  o["target"].update(range_m=0.6, position=[0.6, 0.0, 2.1])
+  o["vehicle"]["altitude_m"] = altitude
+  return o
+
+
+def test_an_approach_that_stalls_in_reach_is_accepted_not_shortened():
+  """Sample 5's pick_red_shallow: the approach timed out 12 cm from its goal, 0.16 m above the
+  floor with the target 0.6 m away, five times, each corrected to a shorter standoff (floored at
+  0.4 m) until the time limit. In reach, the correction is to accept the reach, rising first."""
+  d = _diagnosis("approach_target", _stalled_obs(0.16), {"approach_target.standoff": 0.4},
+                 reason="timeout")  # fmt: skip
+  assert d["cause"] == "stalled_in_reach" and d["repair"] == "local"
+  assert d["correction"]["constraints"] == {"accept_in_reach": True, "clear_floor_m": 0.35}
+  high = _diagnosis("approach_target", _stalled_obs(0.6), {}, reason="timeout")
+  assert high["correction"]["constraints"] == {"accept_in_reach": True}
+  far = _obs()  # range 3.0 m: still out of reach, a shorter standoff
+  assert _diagnosis("approach_target", far, {}, reason="timeout")["cause"] == "not_in_range"
+
+
+class _StallingRobot:
+  """An approach that always times out with the target 0.6 m away (the robot API's names)."""
+
+  def __init__(self):
+    self.calls = []
+
+  def move_relative(self, forward=0.0, right=0.0, down=0.0, turn_deg=0.0, speed=0.3, timeout=60.0):
+    self.calls.append(("move_relative", down))
+    return Result(True, "ok", {}, 1.0)
+
+  def approach_target(self, name="target", standoff=0.6, timeout=90.0):
+    self.calls.append(("approach_target", timeout))
+    return Result(False, "timeout", {}, timeout)
+
+  def target(self, name="target"):
+    return {"visible": True, "range_m": 0.6, "position": [0.6, 0.0, 2.1]}
+
+  def hold_station(self, seconds):
+    self.calls.append(("hold_station", seconds))
+    return Result(True, "ok", {}, seconds)
+
+
+@pytest.mark.parametrize("altitude", [0.16, None])
+def test_the_corrected_approach_program_rises_and_accepts_the_reach(altitude):
+  action = {"name": "approach_target", "goal": "g", "time_budget_s": 90.0}
+  cons = {"accept_in_reach": True, "clear_floor_m": 0.35, "standoff": 0.4}
+  code = HeuristicClient().answer(
+    "coding", prompts.coding(action, _stalled_obs(altitude), cons, "", instruction="Pick up the "
+                             "red object", reference=REFERENCE))  # fmt: skip
+  src = code.split("```python\n", 1)[1].rsplit("```", 1)[0]
+  assert validate_program(src, allowed_calls=API) == [], src
+  robot = _StallingRobot()
+  fns = {
+    n: getattr(robot, n) for n in ("move_relative", "approach_target", "target", "hold_station")
+  }
+  res = run_program(src, fns)
+  assert res.status == "ok" and res.ok, res
+  names = [c[0] for c in robot.calls]
+  assert names == (["move_relative"] if altitude else []) + ["approach_target", "hold_station"]
+  if altitude:
+    assert robot.calls[0][1] == pytest.approx(-(0.35 - 0.16))
+  # Uncorrected, the same stall fails the program (the loop then diagnoses it).
+  plain = HeuristicClient().answer(
+    "coding", prompts.coding(action, _stalled_obs(altitude), {}, "", instruction="Pick up the "
+                             "red object", reference=REFERENCE))  # fmt: skip
+  src = plain.split("```python\n", 1)[1].rsplit("```", 1)[0]
+  assert not run_program(src, fns).ok
 
 
 def test_deterministic():
