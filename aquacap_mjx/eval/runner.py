@@ -82,8 +82,8 @@ class EvalOptions:
   agent_device: where the agents' own JAX work runs (their row reads, IK, rendering, perception):
   "host" the CPU (robot/stepper.py's host_cpu), with the batch mirrored there after every tick
   (its host_device) and the process's default device set to it for the run; "sim" the batch's own
-  device; "auto" host when the default device is not a CPU, else sim. Not config: the placement
-  changes round-off only.
+  device; "auto" is sim (on an H100, host was 8x slower: BENCHMARKS.md, session 10). Not config:
+  the placement changes round-off only.
   """
 
   suite: str = "smoke"
@@ -120,7 +120,7 @@ def agent_device(choice: str) -> Any:
     return None
   if choice == "host":
     return stepper.host_cpu()
-  return stepper.resolve_host_device("auto", jax.devices()[0])
+  return stepper.resolve_host_device("auto", jax.devices()[0])  # (None: the batch's device)
 
 
 def select_trials(opts: EvalOptions) -> list[tuple[suite_lib.TaskSpec, int]]:
@@ -840,7 +840,7 @@ def register(sub) -> None:
     default="auto",
     choices=AGENT_DEVICES,
     help="where the agents' JAX work (IK, rendering, perception) runs: host (CPU, the batch "
-    "mirrored there each tick), sim (the batch's device), auto (host when on an accelerator)",
+    "mirrored there each tick), sim (the batch's device), auto (sim: host measured slower on an H100)",
   )
   p.add_argument("--shard", action="store_true", help="split the envs over all local devices")
   p.add_argument("--out", type=Path, required=True)

@@ -269,13 +269,14 @@ class MjxBatchBackend:
   seen at the end of the call, up to ticks_per_call - 1 ticks of wall time later. `ticks` counts
   calls.
 
-  host_device: where the per-env reads (env_data, env_model) live. With the batch on an
-  accelerator, an env thread's small jitted op (a row read, an IK iteration, a render) placed
-  there waits in the device's one compute stream behind the stepper's call, up to a whole call per
-  op. So after every tick the batch's mjx.Data is mirrored onto host_device (one device-to-host
-  copy, ~70 kB an env), and env_data / env_model serve rows of that mirror, committed there: the
-  env's own jitted work then runs on the host. "auto" (default): host_cpu() when the batch is
-  not on a CPU, else None (no mirror: rows are read from the batch itself).
+  host_device: where the per-env reads (env_data, env_model) live. None or "auto" (default): no
+  mirror, rows are read from the batch itself. A jax Device: after every tick the batch's
+  mjx.Data is mirrored onto it (one device-to-host copy, ~70 kB an env), and env_data /
+  env_model serve rows of that mirror, committed there, so the env's own jitted work (a row read,
+  an IK iteration, a render) runs there instead of queueing behind the stepper's call in the
+  accelerator's stream. Measured on an H100 with 16 host cores (BENCHMARKS.md, session 10), the
+  mirror is the slower choice: 96 envs rendering and solving IK on the CPU gave 1.24 env-sim-s
+  per wall-s against 10.03 with everything on the card. So "auto" does not mirror.
   """
 
   # Batched (leading env axis) attributes; sharding helpers place these over devices.
@@ -777,12 +778,13 @@ def host_cpu() -> Any:
 
 
 def resolve_host_device(host_device: Any, sim_device: Any) -> Any:
-  """MjxBatchBackend's host_device: "auto" is host_cpu() when the batch's device is not a CPU,
-  else None; None or a jax Device is taken as given."""
+  """MjxBatchBackend's host_device: "auto" is None (no mirror: see MjxBatchBackend, measured
+  slower on a GPU); None or a jax Device is taken as given. (sim_device: the batch's device, kept
+  in the signature for the callers that pass it.)"""
   if isinstance(host_device, str):
     if host_device != "auto":
       raise ValueError(f'host_device must be "auto", None or a jax Device, got {host_device!r}')
-    return None if sim_device.platform == "cpu" else host_cpu()
+    return None
   if host_device is not None and not isinstance(host_device, jax.Device):
     raise ValueError(f'host_device must be "auto", None or a jax Device, got {host_device!r}')
   return host_device

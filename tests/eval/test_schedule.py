@@ -154,7 +154,7 @@ def test_agent_device_choices():
   import jax
 
   assert runner.agent_device("sim") is None
-  assert runner.agent_device("auto") is None  # on a CPU the batch is already on the host
+  assert runner.agent_device("auto") is None  # the batch's device, on a GPU too (session 10)
   assert runner.agent_device("host") == jax.devices("cpu")[-1]
   with pytest.raises(runner.EvalError, match="--agent-device"):
     runner.agent_device("gpu")
