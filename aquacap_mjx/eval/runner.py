@@ -840,7 +840,8 @@ def register(sub) -> None:
     default="auto",
     choices=AGENT_DEVICES,
     help="where the agents' JAX work (IK, rendering, perception) runs: host (CPU, the batch "
-    "mirrored there each tick), sim (the batch's device), auto (sim: host measured slower on an H100)",
+    "mirrored there each tick), sim (the batch's device), auto (sim; host measured slower on "
+    "an H100)",
   )
   p.add_argument("--shard", action="store_true", help="split the envs over all local devices")
   p.add_argument("--out", type=Path, required=True)

@@ -183,9 +183,10 @@ def test_an_unseen_target_after_a_grasp_or_a_lift_is_not_a_lost_target():
 def test_a_rise_that_loses_the_target_is_taken_back():
   """Rising before the alignment (the second out-of-reach correction) can put a floor target
   below the front camera's view: the next correction drops the rise and aligns from above."""
-  d = _diagnosis("align_gripper", _obs(visible=False), {"align_gripper.rise_m": 0.3,
-                 "approach_target.standoff": 0.65}, reason="target not visible",
-                 program="r = move_relative(down=-0.3, timeout=20.0)\nr = open_gripper()\n")  # fmt: skip
+  rise = "r = move_relative(down=-0.3, timeout=20.0)\nr = open_gripper()\n"
+  cons = {"align_gripper.rise_m": 0.3, "approach_target.standoff": 0.65}
+  d = _diagnosis("align_gripper", _obs(visible=False), cons, reason="target not visible",
+                 program=rise)  # fmt: skip
   assert d["cause"] == "view_lost_after_rise" and d["repair"] == "replan"
   assert d["correction"]["constraints"] == {
     "align_gripper.rise_m": 0.0, "align_gripper.height": 0.05, "grasp_target.from_height": 0.05,
