@@ -109,18 +109,12 @@ AGENT_DEVICES = ("auto", "host", "sim")
 
 def agent_device(choice: str) -> Any:
   """The jax Device the agents' JAX work runs on for EvalOptions.agent_device, None for the batch's
-  own device."""
-  import jax
-
+  own device ("sim", and "auto": see EvalOptions.agent_device)."""
   from aquacap_mjx.robot import stepper
 
   if choice not in AGENT_DEVICES:
     raise EvalError(f"--agent-device must be one of {', '.join(AGENT_DEVICES)}, got {choice!r}")
-  if choice == "sim":
-    return None
-  if choice == "host":
-    return stepper.host_cpu()
-  return stepper.resolve_host_device("auto", jax.devices()[0])  # (None: the batch's device)
+  return stepper.host_cpu() if choice == "host" else None
 
 
 def select_trials(opts: EvalOptions) -> list[tuple[suite_lib.TaskSpec, int]]:

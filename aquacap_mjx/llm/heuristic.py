@@ -625,9 +625,10 @@ def _approach(w: _Writer, obs: dict[str, Any], tname: str, cons: dict[str, Any],
   standoff = float(cons.get("standoff", APPROACH_STANDOFF_M))
   clear = float(cons.get("clear_floor_m", 0.0) or 0.0)
   alt = (obs.get("vehicle") or {}).get("altitude_m")
-  if clear > 0 and isinstance(alt, int | float) and alt < clear - 0.02:
-    w.call("move_relative", down=-round(clear - float(alt), 3), timeout=min(20.0, budget / 4))
-    budget -= min(20.0, budget / 4)
+  if clear > 0 and _num(alt) and alt < clear - 0.02:
+    rise_s = min(20.0, budget / 4)
+    w.call("move_relative", down=-round(clear - float(alt), 3), timeout=rise_s)
+    budget -= rise_s
   accept = bool(cons.get("accept_in_reach")) and w.has("hold_station") and w.has("target")
   w.call(
     "approach_target",
@@ -799,9 +800,7 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
       {},
     )
   reason = str((result.get("last_result") or {}).get("reason", ""))
-  down = used.get("move_relative", {}).get("down", 0.0)
-  rose = float(cons.get("align_gripper.rise_m", 0.0) or 0.0) > 0 or (_num(down) and down < 0)
-  if name == "align_gripper" and rose and not t_after.get("visible"):
+  if name == "align_gripper" and not t_after.get("visible") and _rose(cons, used):
     # Rising (the second out-of-reach correction) put the target below the front camera's view:
     # take that back and go on to the next escalation, an alignment from above the target.
     h = _align_height(cons)
@@ -959,6 +958,12 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
 
 def _num(v: Any) -> bool:
   return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _rose(cons: dict[str, Any], used: dict[str, dict[str, Any]]) -> bool:
+  """Whether the alignment rose first: the rise correction, or a move up in its program."""
+  down = used.get("move_relative", {}).get("down", 0.0)
+  return float(cons.get("align_gripper.rise_m", 0.0) or 0.0) > 0 or (_num(down) and down < 0)
 
 
 def _align_height(cons: dict[str, Any]) -> float:

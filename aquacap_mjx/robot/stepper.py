@@ -338,7 +338,7 @@ class MjxBatchBackend:
     placed = (self.wstate, self.cstate, self.mstate, self.setpoints, self.commands, self.env_task)
     placed = jax.device_put(placed, dev)
     self.wstate, self.cstate, self.mstate, self.setpoints, self.commands, self.env_task = placed
-    self.host_device = resolve_host_device(host_device, dev)
+    self.host_device = resolve_host_device(host_device)
     self._host_model = (
       None if self.host_device is None else jax.device_put(world.mjx_model, self.host_device)
     )
@@ -777,10 +777,9 @@ def host_cpu() -> Any:
   return jax.devices("cpu")[-1]
 
 
-def resolve_host_device(host_device: Any, sim_device: Any) -> Any:
+def resolve_host_device(host_device: Any) -> Any:
   """MjxBatchBackend's host_device: "auto" is None (no mirror: see MjxBatchBackend, measured
-  slower on a GPU); None or a jax Device is taken as given. (sim_device: the batch's device, kept
-  in the signature for the callers that pass it.)"""
+  slower on a GPU); None or a jax Device is taken as given."""
   if isinstance(host_device, str):
     if host_device != "auto":
       raise ValueError(f'host_device must be "auto", None or a jax Device, got {host_device!r}')

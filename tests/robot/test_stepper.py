@@ -3,8 +3,6 @@ a fault stays in its env."""
 
 from __future__ import annotations
 
-import types
-
 import jax
 import jax.numpy as jp
 import numpy as np
@@ -244,13 +242,13 @@ def test_host_mirror_follows_every_tick(open_water_world):
 
 def test_host_device_refuses_what_is_not_a_device(open_water_world):
   cpu = jax.devices("cpu")[0]
-  assert st.resolve_host_device("auto", cpu) is None
-  # Nor on an accelerator: "auto" never mirrors (measured slower on an H100, BENCHMARKS.md s. 10).
-  assert st.resolve_host_device("auto", types.SimpleNamespace(platform="gpu")) is None
-  assert st.resolve_host_device(None, cpu) is None
+  # "auto" never mirrors, whatever the batch's device (slower on an H100, BENCHMARKS.md s. 10).
+  assert st.resolve_host_device("auto") is None
+  assert st.resolve_host_device(None) is None
+  assert st.resolve_host_device(cpu) is cpu
   for bad in ("cpu", 0, "gpu"):
     with pytest.raises(ValueError, match="host_device"):
-      st.resolve_host_device(bad, cpu)
+      st.resolve_host_device(bad)
 
 
 def test_several_ticks_per_call_give_each_env_its_single_tick_states(open_water_world):
