@@ -91,9 +91,11 @@ def observe_one(f: Any, bc: BatchConfig, warm_pose=None, warm_valid=None) -> Bat
   surface = depth > 0
   hsv = segment.rgb_to_hsv_cv(jp.floor(_white_balance_surface(f.rgb, surface)))
   fg = nearfield.protrusion_mask(depth, f.K_front, bc.front)
-  mask = segment.open_mask_jax(
-    segment.hsv_mask_jax(hsv, bc.colour) & (fg | ~surface), bc.open_kernel_px
-  )
+  colour = segment.hsv_mask_jax(hsv, bc.colour) & (fg | ~surface)
+  front_self = getattr(f, "front_self", None)
+  if front_self is not None:  # the robot's own pixels are never the target
+    colour = colour & ~front_self
+  mask = segment.open_mask_jax(colour, bc.open_kernel_px)
   area = jp.sum(mask)
   visible = area >= bc.min_area_px
   h, w = mask.shape

@@ -110,7 +110,15 @@ class Perception:
       source = "vlm"
       if box is None:
         return segment.Detection(False, "vlm_not_found", 0.0), None, source
-    det = segment.detect(rgb, self.spec.colour, size=size, depth=depth, intrinsics=k, roi=box)
+    det = segment.detect(
+      rgb,
+      self.spec.colour,
+      size=size,
+      depth=depth,
+      intrinsics=k,
+      roi=box,
+      exclude=_np(getattr(f, "front_self", None)),
+    )
     return det, box, source
 
   def _describe(self) -> str:
@@ -166,6 +174,7 @@ class Perception:
         depth=_np(f.wrist_depth),
         intrinsics=k_w,
         turbidity=False,  # its reason is not used; the front image judges the water
+        exclude=_np(getattr(f, "wrist_self", None)),
       )
       if wdet.visible:
         seed_px, seed_ok = np.asarray(wdet.blob.centroid), True

@@ -229,6 +229,7 @@ def detect(
   intrinsics: np.ndarray | None = None,
   roi: tuple[int, int, int, int] | None = None,
   turbidity: bool = True,
+  exclude: np.ndarray | None = None,
 ) -> Detection:
   """Finds the target of `colour` (and size (L, d), when given with depth) in one RGB image.
 
@@ -241,7 +242,9 @@ def detect(
   visibility (`visibility`) is under perception.toml [turbidity] min_visibility_m; else
   "too_small" when pixels of the colour are there, "not_in_view" when none are. turbidity=False
   skips the visibility fit (a short-range camera, e.g. the wrist's, whose empty pixels are not
-  open water: the fit would mean nothing and costs about 10 ms a frame).
+  open water: the fit would mean nothing and costs about 10 ms a frame). exclude: (H, W) bool
+  pixels that are never the target (the robot's own, Frames.front_self / wrist_self: the gripper
+  under a warm light passes for red).
   """
   cfg = vocab.segmentation_config()
   rgb = np.asarray(rgb)
@@ -263,6 +266,11 @@ def detect(
     mask |= colour_mask(bal, c)
   if fg is not None:  # the target stands out of the floor; no return: colour alone decides
     mask &= fg | ~surface
+  if exclude is not None:
+    exclude = np.asarray(exclude, bool)
+    if exclude.shape != mask.shape:
+      raise ValueError(f"exclude must be {mask.shape} like the image; got {exclude.shape}")
+    mask &= ~exclude
   if roi is not None:
     x, y, w, h = roi
     keep = np.zeros_like(mask)

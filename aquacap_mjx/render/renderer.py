@@ -17,8 +17,10 @@ Frames (all camera poses in the OpenCV optical frame: x right, y down, z forward
   rgb (H, W, 3) uint8 front camera; front_depth (H, W) f32 z-depth m, noise-free, 0 = no return;
   wrist_depth (Hw, Ww) f32 z-depth m with sensor noise and holes, 0 = invalid; wrist_rgb (Hw, Ww, 3)
   uint8 on the wrist depth's pixels (None with the wrist spec's rgb off); wrist_self (Hw, Ww)
-  bool: pixels that see the robot itself (the gripper's fingers, nearer than the depth range),
-  the self-filter a robot computes from its own model and joint state; front_seg, wrist_seg (H, W) int32 geom id, -1 = water (grading/debug only); K_front,
+  and front_self (H, W) bool: pixels that see the robot itself (the gripper's fingers at the
+  wrist; the arm and gripper swinging into the front view), the self-filter a robot computes from
+  its own model and joint state; front_seg, wrist_seg (H, W) int32 geom id, -1 = water
+  (grading/debug only); K_front,
   K_wrist (3, 3); T_world_front, T_world_wrist (4, 4) camera -> world NED; T_body_wrist (4, 4)
   camera -> vehicle body FRD (arm kinematics through MuJoCo's forward kinematics).
 
@@ -87,6 +89,7 @@ class Frames:
   T_body_wrist: jax.Array
   wrist_rgb: jax.Array | None = None
   wrist_self: jax.Array | None = None
+  front_self: jax.Array | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -333,6 +336,7 @@ class Renderer:
       T_body_wrist=t_bw,
       wrist_rgb=out["wrist_rgb"],
       wrist_self=jp.asarray(self._robot_geoms)[out["wrist_seg"]],
+      front_self=jp.asarray(self._robot_geoms)[out["front_seg"]],
     )
 
   def _shade(self, c: _Cam, d, rot, pos, dirs, t, n, g, rgba, z, k_snow, k_noise, o):

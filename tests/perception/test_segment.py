@@ -114,6 +114,24 @@ def test_same_colour_structure_of_wrong_size_is_ignored():
   assert det.visible and np.mean(f.front_seg[det.mask] == 5) > 0.9
 
 
+def test_excluded_pixels_are_never_the_target():
+  # The robot's own pixels (Frames.front_self): a blob of the colour lying only on them is no
+  # target, and excluding pixels elsewhere changes nothing.
+  f, _ = _scene("red", ("blue", "yellow"))
+  on_target = np.asarray(f.front_seg) == 5
+  det = segment.detect(
+    f.rgb, "red", size=(0.15, 0.04), depth=f.front_depth, intrinsics=f.K_front, exclude=on_target
+  )
+  assert not det.visible
+  elsewhere = np.asarray(f.front_seg) == 6
+  det = segment.detect(
+    f.rgb, "red", size=(0.15, 0.04), depth=f.front_depth, intrinsics=f.K_front, exclude=elsewhere
+  )
+  assert det.visible and np.mean(on_target[det.mask]) > 0.9
+  with pytest.raises(ValueError, match="exclude must be"):
+    segment.detect(f.rgb, "red", exclude=np.zeros((3, 3), bool))
+
+
 def test_bad_image_raises():
   with pytest.raises(ValueError, match="rgb must be"):
     segment.detect(np.zeros((10, 10), np.uint8), "red")
