@@ -454,6 +454,9 @@ class TrialBatch:
     first = [self._prepare(*self.trials[i]) for i in range(self.num_envs)]
     # The first trials' preparations, kept for their first load (a trial is prepared once).
     self._prepared = {(t.id, i): p for (t, i), p in zip(self.trials, first, strict=False)}
+    # Envs whose rows still hold the first trial built into the backend below (an env that never
+    # took a command does not advance): that trial's load rewrites no row.
+    self._pristine = {e: (t.id, i) for e, (t, i) in enumerate(self.trials[: self.num_envs])}
     init_ws = st.stack([p["state"] for p in first])
     env_task = st.stack([p["task"] for p in first])
     ms0 = st.stack(
@@ -543,11 +546,24 @@ class TrialBatch:
     self._estimates[env] = est
     return est
 
-  def _load(self, env: int, prep: dict[str, Any]) -> None:
-    """Puts a prepared trial into env (state, model leaves, set-points, controller, monitor)."""
+  def _load(self, env: int, prep: dict[str, Any], key: tuple[str, int] | None = None) -> None:
+    """Puts a prepared trial (key: its (task id, trial)) into env (state, model leaves,
+    set-points, controller, monitor)."""
     b = self.backend
     from aquacap_mjx.control import vehicle as veh_ctl
 
+    if self._pristine.pop(env, None) == key:
+      # The rows were built from this very preparation and have not moved (the backend's own
+      # set-points, controller and monitor init): only the host bookkeeping changes. Without the
+      # tick mutex: loading the first trials does not wait for the ticks of the envs already running.
+      with b._lock:
+        if env in b._futures:
+          raise RuntimeError(f"env {env} still has a command running")
+        b._armed[env] = False
+        b._deadline[env] = np.inf
+        b._paused[env] = False
+        b._closed.pop(env, None)
+      return
     sp = self._sp_init(prep["state"])
     ms = self.monitor.init_row(prep["state"], jp.int32(prep["slot"]), prep["goal"], prep["dest"])
     with b.exclusive(), b._lock:
@@ -630,17 +646,21 @@ class TrialBatch:
     order of the trials. on_record(record) is called as each trial finishes (from its worker)."""
     name = method_name or getattr(method, "name", None) or getattr(method, "__name__", "method")
     work: queue.Queue = queue.Queue()
-    for k, item in enumerate(self.trials):
+    for k, item in enumerate(self.trials[self.num_envs :], start=self.num_envs):
       work.put((k, *item))
     records: list[dict[str, Any] | None] = [None] * len(self.trials)
     errors: list[BaseException] = []
 
     def worker(env: int) -> None:
+      first = (env, *self.trials[env])  # the trial the backend was built with in this env's rows
       while True:
-        try:
-          k, task, i = work.get_nowait()
-        except queue.Empty:
-          return
+        if first is not None:
+          (k, task, i), first = first, None
+        else:
+          try:
+            k, task, i = work.get_nowait()
+          except queue.Empty:
+            return
         try:
           rec = self._run_one(env, task, i, method, name)
         except BaseException as e:  # noqa: BLE001 (a broken trial must not stop the others)
@@ -670,7 +690,7 @@ class TrialBatch:
     wall0 = time.monotonic()
     b = self.backend
     prep = self._prepared.pop((task.id, i), None) or self._prepare(task, i)
-    self._load(env, prep)
+    self._load(env, prep, (task.id, i))
     est = self.estimates_for(env)
     if hasattr(est, "set_target"):
       est.set_target(env, target_description(task, prep["init"]))

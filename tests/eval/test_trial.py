@@ -152,3 +152,34 @@ def test_trial_cli_refuses_bad_arguments(tmp_path, capsys):
     == 2
   )
   assert "unknown" in capsys.readouterr().err
+
+
+def test_a_first_load_skips_the_row_rewrite_and_leaves_the_rows_a_full_load_writes():
+  """The first trial of each env is built into the backend's rows, so its load rewrites nothing;
+  those rows must be what a full load (the refill path) would write, leaf for leaf, and a refill
+  of a different trial must still rewrite them."""
+  import jax
+  import numpy as np
+
+  trials = [("goto_charge_station", 1), ("goto_charge_station", 3), ("goto_charge_station", 4)]
+  tb = trial_lib.TrialBatch(trials, batch_size=2)
+  b = tb.backend
+  fields = ("wstate", "env_task", "setpoints", "cstate", "mstate")
+
+  def rows():
+    return {f: jax.tree_util.tree_map(lambda x: np.asarray(x[1]), getattr(b, f)) for f in fields}
+
+  prep = tb._prepared[("goto_charge_station", 3)]
+  tb._load(1, prep, ("goto_charge_station", 3))  # the pristine path
+  assert b.closed(1) is None and not b._armed[1]
+  fast = rows()
+  tb._load(1, prep, ("goto_charge_station", 3))  # no longer pristine: the full rewrite
+  full = rows()
+  for f in fields:
+    leaves = jax.tree_util.tree_leaves_with_path(full[f])
+    for (path, want), got in zip(leaves, jax.tree_util.tree_leaves(fast[f]), strict=True):
+      np.testing.assert_allclose(got, want, rtol=0, atol=1e-6, err_msg=f"{f}{path}")
+  other = tb._prepare(suite.get_task("goto_charge_station"), 4)
+  tb._load(1, other, ("goto_charge_station", 4))
+  moved = np.asarray(b.wstate.data.qpos[1]) - np.asarray(full["wstate"].data.qpos)
+  assert np.abs(moved).max() > 1e-3  # a different start pose was written
