@@ -667,6 +667,16 @@ def _grasp(w: _Writer, obs: dict[str, Any], tname: str, cons: dict[str, Any], bu
       f"  m = move_end_effector(p[0] + {dn:.4f}, p[1] + {de:.4f}, p[2] + {lower:.4f}, "
       f"frame='world', timeout=15.0)"
     )
+    if w.has("gripper_state"):
+      # Aligned, the gripper hides the target from both cameras: move the grasp centre from where
+      # it is (the arm's own joints), forward and down in the body frame; from above, also down
+      # the height the alignment stopped at.
+      w.raw("else:")
+      w.raw('  c = gripper_state()["grasp_center_frd"]')
+      w.raw(
+        f"  m = move_end_effector(c[0] + {forward:.4f}, c[1], c[2] + {lower + from_height:.4f}, "
+        f"frame='body', timeout=15.0)"
+      )
   w.call("close_gripper")
 
 

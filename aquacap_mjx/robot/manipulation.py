@@ -386,9 +386,12 @@ class ManipulationAPI:
 
   def gripper_state(self) -> dict[str, Any]:
     """The gripper now: opening_m (between the pads), holding (an object is squeezed by both
-    pads), object (its name, or None), pad_force_n (contact force on the left/right pad, N). Takes
-    no sim time."""
-    return self._gripper()
+    pads), object (its name, or None), pad_force_n (contact force on the left/right pad, N),
+    grasp_center_frd (the grasp centre in the vehicle body frame FRD, m, from the arm's joints:
+    a base for move_end_effector(frame="body") offsets when the cameras cannot see the target).
+    Takes no sim time."""
+    p, _ = self._grasp_center()
+    return {**self._gripper(), "grasp_center_frd": [round(float(v), 4) for v in p]}
 
   # -- arm -----------------------------------------------------------------------------------------
   def move_arm(

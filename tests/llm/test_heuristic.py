@@ -266,6 +266,54 @@ def test_the_corrected_approach_program_rises_and_accepts_the_reach(altitude):
   assert not run_program(src, fns).ok
 
 
+class _AlignedRobot:
+  """After an alignment: the gripper around a standing target that neither camera sees."""
+
+  CENTRE = [0.58, 0.01, 0.12]
+
+  def __init__(self):
+    self.calls = []
+
+  def gripper_state(self):
+    return {"opening_m": 0.05, "holding": False, "grasp_center_frd": list(self.CENTRE)}
+
+  def move_end_effector(self, x, y, z, frame="body", approach=None, timeout=20.0):
+    self.calls.append(("move_end_effector", (x, y, z), frame))
+    return Result(True, "ok", {}, 2.0)
+
+  def close_gripper(self, force=None, timeout=5.0):
+    self.calls.append(("close_gripper",))
+    return Result(True, "ok", {}, 1.0)
+
+
+@pytest.mark.parametrize(
+  "cons,offset",
+  [
+    ({"forward_m": 0.03}, (0.03, 0.0, 0.0)),
+    ({"lower_m": 0.015, "from_height": 0.1}, (0.0, 0.0, 0.115)),
+  ],
+)
+def test_a_deeper_grasp_moves_the_gripper_even_with_the_target_hidden(cons, offset):
+  """Sample 6: the deeper-grasp correction offset the target's estimate, which the aligned gripper
+  hides (position None), so it was a no-op. It now moves the grasp centre from where the arm's
+  joints put it, forward/down in the body frame."""
+  action = {"name": "grasp_target", "goal": "g", "time_budget_s": 30.0}
+  obs = _obs(visible=False)
+  code = HeuristicClient().answer(
+    "coding", prompts.coding(action, obs, cons, "", instruction="Pick up the red object",
+                             reference=REFERENCE))  # fmt: skip
+  src = code.split("```python\n", 1)[1].rsplit("```", 1)[0]
+  assert validate_program(src, allowed_calls=API) == [], src
+  robot = _AlignedRobot()
+  fns = {n: getattr(robot, n) for n in ("gripper_state", "move_end_effector", "close_gripper")}
+  res = run_program(src, fns)
+  assert res.status == "ok" and res.ok, (res, src)
+  (name, goal, frame), close = robot.calls
+  want = [c + o for c, o in zip(_AlignedRobot.CENTRE, offset, strict=True)]
+  assert name == "move_end_effector" and frame == "body" and close == ("close_gripper",)
+  assert goal == pytest.approx(want, abs=1e-4)
+
+
 def test_deterministic():
   msgs = prompts.policy_plan({"time_limit_s": 600}, "Pick up the pipe", _obs(), ["x"])
   assert HeuristicClient().answer("policy", msgs) == HeuristicClient().answer("policy", msgs)

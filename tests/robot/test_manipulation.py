@@ -155,6 +155,26 @@ def test_unreachable_end_effector_targets_are_refused_with_a_reason(backend):
   assert backend.sim_time(0) == t  # refusals take no sim time
 
 
+def test_gripper_state_gives_the_grasp_centre_between_the_pads(backend, manip_world):
+  """grasp_center_frd against MuJoCo's own kinematics (CPU): the midpoint of the two finger pads,
+  in the vehicle body frame FRD, after an arm move to a known body-frame point."""
+  import mujoco
+
+  api = _api(backend, 2)
+  goal = (0.55, 0.05, 0.15)
+  r = api.move_end_effector(*goal)
+  g = api.gripper_state()
+  m = manip_world.mj_model
+  d = mujoco.MjData(m)
+  d.qpos[:] = np.asarray(backend.env_data(2).qpos)
+  mujoco.mj_kinematics(m, d)
+  mid = np.mean([d.geom_xpos[m.geom(n).id] for n in scene.FINGER_PADS], axis=0)
+  vb = m.body("vehicle").id
+  ref = frames.F @ (d.xmat[vb].reshape(3, 3).T @ (mid - d.xpos[vb]))
+  np.testing.assert_allclose(g["grasp_center_frd"], ref, atol=0.005)
+  assert r.ok and np.linalg.norm(np.asarray(g["grasp_center_frd"]) - goal) < 0.012, (r, g)
+
+
 # -- full grasps -----------------------------------------------------------------------------------
 def _grasp_program(backend, env, out):
   api = _api(backend, env)
