@@ -650,7 +650,9 @@ def _standing(axis: Any) -> bool:
 
 def _grasp(w: _Writer, obs: dict[str, Any], tname: str, cons: dict[str, Any], budget: float):
   """Close the gripper; with corrections, first re-align and/or move the grasp centre deeper into
-  the target (down for a lying target taken from above, forward for a standing one)."""
+  the target (lower_m / forward_m: down for a lying target taken from above, forward for a standing
+  one; with gripper_state, both go along the fingers' approach, which is that direction, so a
+  correction made without the target's axis still goes the right way)."""
   t = obs.get("target") or {}
   lower = float(cons.get("lower_m", 0.0) or 0.0)
   forward = float(cons.get("forward_m", 0.0) or 0.0)
@@ -659,7 +661,18 @@ def _grasp(w: _Writer, obs: dict[str, Any], tname: str, cons: dict[str, Any], bu
   else:
     w.raw(f"p = {t.get('position')!r}")
   from_height = float(cons.get("from_height", 0.0) or 0.0)  # the alignment stopped above it
-  if (lower > 0 or forward > 0 or from_height > 0) and w.has("move_end_effector"):
+  deeper = lower + forward
+  if (deeper > 0 or from_height > 0) and w.has("move_end_effector") and w.has("gripper_state"):
+    # Aligned, the gripper hides the target from both cameras (its estimate has no position):
+    # move the grasp centre from where the arm's joints put it, deeper along the fingers'
+    # approach, and down the height the alignment stopped above the target (body frame).
+    w.raw("g = gripper_state()")
+    w.raw('c, a = g["grasp_center_frd"], g["approach_frd"]')
+    w.raw(
+      f"m = move_end_effector(c[0] + {deeper:.4f} * a[0], c[1] + {deeper:.4f} * a[1], "
+      f"c[2] + {deeper:.4f} * a[2] + {from_height:.4f}, frame='body', timeout=15.0)"
+    )
+  elif (deeper > 0 or from_height > 0) and w.has("move_end_effector"):
     yaw = math.radians(float((obs.get("vehicle") or {}).get("yaw_deg", 0.0)))
     dn, de = forward * math.cos(yaw), forward * math.sin(yaw)
     w.raw("if p is not None:")
@@ -667,16 +680,6 @@ def _grasp(w: _Writer, obs: dict[str, Any], tname: str, cons: dict[str, Any], bu
       f"  m = move_end_effector(p[0] + {dn:.4f}, p[1] + {de:.4f}, p[2] + {lower:.4f}, "
       f"frame='world', timeout=15.0)"
     )
-    if w.has("gripper_state"):
-      # Aligned, the gripper hides the target from both cameras: move the grasp centre from where
-      # it is (the arm's own joints), forward and down in the body frame; from above, also down
-      # the height the alignment stopped at.
-      w.raw("else:")
-      w.raw('  c = gripper_state()["grasp_center_frd"]')
-      w.raw(
-        f"  m = move_end_effector(c[0] + {forward:.4f}, c[1], c[2] + {lower + from_height:.4f}, "
-        f"frame='body', timeout=15.0)"
-      )
   w.call("close_gripper")
 
 

@@ -388,10 +388,15 @@ class ManipulationAPI:
     """The gripper now: opening_m (between the pads), holding (an object is squeezed by both
     pads), object (its name, or None), pad_force_n (contact force on the left/right pad, N),
     grasp_center_frd (the grasp centre in the vehicle body frame FRD, m, from the arm's joints:
-    a base for move_end_effector(frame="body") offsets when the cameras cannot see the target).
-    Takes no sim time."""
-    p, _ = self._grasp_center()
-    return {**self._gripper(), "grasp_center_frd": [round(float(v), 4) for v in p]}
+    a base for move_end_effector(frame="body") offsets when the cameras cannot see the target),
+    approach_frd (the unit direction the open fingers point along, body FRD: forward for a side
+    grasp, down for one from above; "deeper into the target" is along it). Takes no sim time."""
+    p, a = self._grasp_center()
+    return {
+      **self._gripper(),
+      "grasp_center_frd": [round(float(v), 4) for v in p],
+      "approach_frd": [round(float(v), 4) for v in a / max(float(np.linalg.norm(a)), 1e-9)],
+    }
 
   # -- arm -----------------------------------------------------------------------------------------
   def move_arm(

@@ -134,7 +134,12 @@ def test_constraints_change_the_program():
   deeper = c.answer("coding", prompts.coding(action, _obs(), {"lower_m": 0.03}, "",
                                              instruction="x", reference=REFERENCE))  # fmt: skip
   assert "move_end_effector" not in plain
-  assert "p[2] + 0.0300" in deeper and "frame='world'" in deeper
+  assert "0.0300 * a[2]" in deeper and "frame='body'" in deeper
+  # An API without gripper_state: the offset goes on the target's estimate, in the world frame.
+  ref = "\n".join(ln for ln in REFERENCE.splitlines() if not ln.startswith("### gripper_state("))
+  world = c.answer("coding", prompts.coding(action, _obs(), {"lower_m": 0.03}, "",
+                                            instruction="x", reference=ref))  # fmt: skip
+  assert "p[2] + 0.0300" in world and "frame='world'" in world and "gripper_state" not in world
 
 
 def _diagnosis(action_name, obs_after, constraints, status="ok", reason=None, program=None):
@@ -271,11 +276,17 @@ class _AlignedRobot:
 
   CENTRE = [0.58, 0.01, 0.12]
 
-  def __init__(self):
+  def __init__(self, approach):
     self.calls = []
+    self.approach = approach
 
   def gripper_state(self):
-    return {"opening_m": 0.05, "holding": False, "grasp_center_frd": list(self.CENTRE)}
+    return {
+      "opening_m": 0.05,
+      "holding": False,
+      "grasp_center_frd": list(self.CENTRE),
+      "approach_frd": list(self.approach),
+    }
 
   def move_end_effector(self, x, y, z, frame="body", approach=None, timeout=20.0):
     self.calls.append(("move_end_effector", (x, y, z), frame))
@@ -287,16 +298,18 @@ class _AlignedRobot:
 
 
 @pytest.mark.parametrize(
-  "cons,offset",
+  "cons,approach,offset",
   [
-    ({"forward_m": 0.03}, (0.03, 0.0, 0.0)),
-    ({"lower_m": 0.015, "from_height": 0.1}, (0.0, 0.0, 0.115)),
+    ({"forward_m": 0.03}, (1.0, 0.0, 0.0), (0.03, 0.0, 0.0)),  # side grasp: forward
+    ({"lower_m": 0.015, "from_height": 0.1}, (0.0, 0.0, 1.0), (0.0, 0.0, 0.115)),  # from above
+    # "lower" asked of a side grasp (no axis seen, so the diagnosis could not tell): still deeper
+    ({"lower_m": 0.02}, (1.0, 0.0, 0.0), (0.02, 0.0, 0.0)),
   ],
 )
-def test_a_deeper_grasp_moves_the_gripper_even_with_the_target_hidden(cons, offset):
+def test_a_deeper_grasp_moves_the_gripper_even_with_the_target_hidden(cons, approach, offset):
   """Sample 6: the deeper-grasp correction offset the target's estimate, which the aligned gripper
   hides (position None), so it was a no-op. It now moves the grasp centre from where the arm's
-  joints put it, forward/down in the body frame."""
+  joints put it, along the fingers' approach in the body frame."""
   action = {"name": "grasp_target", "goal": "g", "time_budget_s": 30.0}
   obs = _obs(visible=False)
   code = HeuristicClient().answer(
@@ -304,7 +317,7 @@ def test_a_deeper_grasp_moves_the_gripper_even_with_the_target_hidden(cons, offs
                              reference=REFERENCE))  # fmt: skip
   src = code.split("```python\n", 1)[1].rsplit("```", 1)[0]
   assert validate_program(src, allowed_calls=API) == [], src
-  robot = _AlignedRobot()
+  robot = _AlignedRobot(approach)
   fns = {n: getattr(robot, n) for n in ("gripper_state", "move_end_effector", "close_gripper")}
   res = run_program(src, fns)
   assert res.status == "ok" and res.ok, (res, src)

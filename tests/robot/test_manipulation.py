@@ -172,6 +172,11 @@ def test_gripper_state_gives_the_grasp_centre_between_the_pads(backend, manip_wo
   vb = m.body("vehicle").id
   ref = frames.F @ (d.xmat[vb].reshape(3, 3).T @ (mid - d.xpos[vb]))
   np.testing.assert_allclose(g["grasp_center_frd"], ref, atol=0.005)
+  # The approach: from the gripper's base towards the pads, a unit vector.
+  base = frames.F @ (d.xmat[vb].reshape(3, 3).T @ (d.xpos[m.body("hande_base").id] - d.xpos[vb]))
+  out = (ref - base) / np.linalg.norm(ref - base)
+  assert np.linalg.norm(g["approach_frd"]) == pytest.approx(1.0, abs=1e-3)
+  assert float(np.dot(g["approach_frd"], out)) > 0.95, (g["approach_frd"], out)
   assert r.ok and np.linalg.norm(np.asarray(g["grasp_center_frd"]) - goal) < 0.012, (r, g)
 
 
