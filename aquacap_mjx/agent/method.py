@@ -71,13 +71,21 @@ class TaskPerception:
     return self._src().estimate(env, target)
 
 
-_RENDERER_LOCK = threading.Lock()
+_RENDERER_LOCK = threading.Lock()  # guards the per-batch locks below
 
 
 def _renderer(batch: Any) -> Any:
-  """One Renderer per batch (its jitted casts compile once per world). Under a lock: every env's
-  worker asks at the start of its first trial, and without it each built (and compiled) its own."""
+  """One Renderer per batch (its jitted casts compile once per world). Built under the batch's
+  own lock: every env's worker asks at the start of each trial, and without it each built (and
+  compiled) its own. One lock per batch, not one for all: with every scene family at once
+  (`--jobs 0`), a global lock made each family's workers wait while another family built its
+  renderer (the GPU whole-suite run's stack samples: 274 thread-s in this function)."""
+  r = getattr(batch, "_aquacap_renderer", None)
+  if r is not None:
+    return r
   with _RENDERER_LOCK:
+    lock = batch.__dict__.setdefault("_aquacap_renderer_lock", threading.Lock())
+  with lock:
     r = getattr(batch, "_aquacap_renderer", None)
     if r is None:
       from aquacap_mjx.render.renderer import Renderer

@@ -66,3 +66,45 @@ def test_build_method_passes_llm_options_only_to_agent_methods():
   assert callable(est)
   expert, est = cli_options.build_method("expert", _args())
   assert est == "privileged"
+
+
+def test_one_renderer_per_batch_and_batches_do_not_wait_for_each_other(monkeypatch):
+  """Every worker of a batch gets the same Renderer, built once; a batch whose renderer is slow to
+  build does not hold up another batch's workers (--jobs 0 runs every scene family at once)."""
+  import threading
+  import time
+  import types
+
+  from aquacap_mjx.render import renderer as renderer_lib
+
+  built, release = [], threading.Event()
+
+  class SlowRenderer:
+    def __init__(self, world):
+      built.append(world)
+      if world == "slow":
+        release.wait(10.0)
+
+  monkeypatch.setattr(renderer_lib, "Renderer", SlowRenderer)
+  slow, fast = types.SimpleNamespace(world="slow"), types.SimpleNamespace(world="fast")
+  got: dict[str, list] = {"slow": [], "fast": []}
+
+  def ask(batch):
+    got[batch.world].append(method._renderer(batch))
+
+  slow_threads = [threading.Thread(target=ask, args=(slow,)) for _ in range(4)]
+  for t in slow_threads:
+    t.start()
+  time.sleep(0.2)  # the slow batch is building now
+  fast_threads = [threading.Thread(target=ask, args=(fast,)) for _ in range(4)]
+  for t in fast_threads:
+    t.start()
+  for t in fast_threads:
+    t.join(5.0)
+  assert len(got["fast"]) == 4 and not got["slow"]  # served while the slow build still runs
+  release.set()
+  for t in slow_threads:
+    t.join(5.0)
+  assert len(got["slow"]) == 4
+  assert built.count("slow") == 1 and built.count("fast") == 1
+  assert len({id(r) for r in got["slow"]}) == 1 and len({id(r) for r in got["fast"]}) == 1
