@@ -20,9 +20,9 @@ Frames (all camera poses in the OpenCV optical frame: x right, y down, z forward
   and front_self (H, W) bool: pixels that see the robot itself (the gripper's fingers at the
   wrist; the arm and gripper swinging into the front view), the self-filter a robot computes from
   its own model and joint state; front_seg, wrist_seg (H, W) int32 geom id, -1 = water
-  (grading/debug only); K_front,
-  K_wrist (3, 3); T_world_front, T_world_wrist (4, 4) camera -> world NED; T_body_wrist (4, 4)
-  camera -> vehicle body FRD (arm kinematics through MuJoCo's forward kinematics).
+  (grading/debug only); K_front, K_wrist (3, 3); T_world_front, T_world_wrist (4, 4) camera ->
+  world NED; T_body_wrist (4, 4) camera -> vehicle body FRD (arm kinematics through MuJoCo's
+  forward kinematics).
 
 Cost. Rays x geoms per camera, nearest hit by a min over geoms, grouped by primitive type (type
 lists are static). Geoms welded to a camera's body that no pixel can see are dropped per camera at
