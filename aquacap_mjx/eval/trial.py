@@ -29,6 +29,7 @@ so the batch stays full; a trial's outcome does not depend on its env or its nei
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import functools
@@ -552,33 +553,28 @@ class TrialBatch:
     b = self.backend
     from aquacap_mjx.control import vehicle as veh_ctl
 
-    if self._pristine.pop(env, None) == key:
-      # The rows were built from this very preparation and have not moved (the backend's own
-      # set-points, controller and monitor init): only the host bookkeeping changes. Without the
-      # tick mutex: loading the first trials does not wait for the ticks of the envs already running.
-      with b._lock:
-        if env in b._futures:
-          raise RuntimeError(f"env {env} still has a command running")
-        b._armed[env] = False
-        b._deadline[env] = np.inf
-        b._paused[env] = False
-        b._closed.pop(env, None)
-      return
-    sp = self._sp_init(prep["state"])
-    ms = self.monitor.init_row(prep["state"], jp.int32(prep["slot"]), prep["goal"], prep["dest"])
-    with b.exclusive(), b._lock:
+    # A pristine env's rows were built from this very preparation and have not moved (the
+    # backend's own set-points, controller and monitor init): only the host bookkeeping changes,
+    # without the tick mutex, so loading the first trials does not wait for the ticks of the envs
+    # already running.
+    rewrite = self._pristine.pop(env, None) != key
+    if rewrite:
+      sp = self._sp_init(prep["state"])
+      ms = self.monitor.init_row(prep["state"], jp.int32(prep["slot"]), prep["goal"], prep["dest"])
+    with b.exclusive() if rewrite else contextlib.nullcontext(), b._lock:
       if env in b._futures:
         raise RuntimeError(f"env {env} still has a command running")
+      if rewrite:
+        i = jp.int32(env)
+        b.wstate = self._set_row(b.wstate, i, prep["state"])
+        b.env_task = self._set_row(b.env_task, i, prep["task"])
+        b.setpoints = self._set_row(b.setpoints, i, sp)
+        b.cstate = self._set_row(b.cstate, i, veh_ctl.init_state())
+        b.mstate = self._set_row(b.mstate, i, ms)
+        b._refresh_host_state()
       b._armed[env] = False
-      i = jp.int32(env)
-      b.wstate = self._set_row(b.wstate, i, prep["state"])
-      b.env_task = self._set_row(b.env_task, i, prep["task"])
-      b.setpoints = self._set_row(b.setpoints, i, sp)
-      b.cstate = self._set_row(b.cstate, i, veh_ctl.init_state())
-      b.mstate = self._set_row(b.mstate, i, ms)
       b._deadline[env] = np.inf
       b._paused[env] = False
-      b._refresh_host_state()
       b._closed.pop(env, None)
 
   def _publish(self, env: int, prep: dict[str, Any], task: suite.TaskSpec) -> float:

@@ -656,13 +656,13 @@ def _grasp(w: _Writer, obs: dict[str, Any], tname: str, cons: dict[str, Any], bu
   t = obs.get("target") or {}
   lower = float(cons.get("lower_m", 0.0) or 0.0)
   forward = float(cons.get("forward_m", 0.0) or 0.0)
-  if cons.get("realign") and w.call("align_with_target", name=tname, timeout=min(60.0, budget)):
-    w.raw('p = r.data.get("target_position")')
-  else:
-    w.raw(f"p = {t.get('position')!r}")
+  realigned = bool(cons.get("realign")) and w.call(
+    "align_with_target", name=tname, timeout=min(60.0, budget)
+  )
   from_height = float(cons.get("from_height", 0.0) or 0.0)  # the alignment stopped above it
   deeper = lower + forward
-  if (deeper > 0 or from_height > 0) and w.has("move_end_effector") and w.has("gripper_state"):
+  move = (deeper > 0 or from_height > 0) and w.has("move_end_effector")
+  if move and w.has("gripper_state"):
     # Aligned, the gripper hides the target from both cameras (its estimate has no position):
     # move the grasp centre from where the arm's joints put it, deeper along the fingers'
     # approach, and down the height the alignment stopped above the target (body frame).
@@ -672,7 +672,8 @@ def _grasp(w: _Writer, obs: dict[str, Any], tname: str, cons: dict[str, Any], bu
       f"m = move_end_effector(c[0] + {deeper:.4f} * a[0], c[1] + {deeper:.4f} * a[1], "
       f"c[2] + {deeper:.4f} * a[2] + {from_height:.4f}, frame='body', timeout=15.0)"
     )
-  elif (deeper > 0 or from_height > 0) and w.has("move_end_effector"):
+  elif move:  # no gripper_state: offset the target's estimate (the alignment's, if it re-ran)
+    w.raw('p = r.data.get("target_position")' if realigned else f"p = {t.get('position')!r}")
     yaw = math.radians(float((obs.get("vehicle") or {}).get("yaw_deg", 0.0)))
     dn, de = forward * math.cos(yaw), forward * math.sin(yaw)
     w.raw("if p is not None:")

@@ -320,6 +320,7 @@ class Renderer:
       else:
         out[f"{name}_rgb"] = None
     vb = self.vehicle_body
+    robot = jp.asarray(self._robot_geoms)  # geom id -> the robot's own; the last entry: water
     t_bw = cam_lib.t_body_cam_frd(
       d.cam_xpos[self.wrist.cam_id], d.cam_xmat[self.wrist.cam_id], d.xpos[vb], d.xmat[vb]
     )
@@ -335,8 +336,8 @@ class Renderer:
       T_world_wrist=out["T_world_wrist"],
       T_body_wrist=t_bw,
       wrist_rgb=out["wrist_rgb"],
-      wrist_self=jp.asarray(self._robot_geoms)[out["wrist_seg"]],
-      front_self=jp.asarray(self._robot_geoms)[out["front_seg"]],
+      wrist_self=robot[out["wrist_seg"]],
+      front_self=robot[out["front_seg"]],
     )
 
   def _shade(self, c: _Cam, d, rot, pos, dirs, t, n, g, rgba, z, k_snow, k_noise, o):

@@ -391,11 +391,12 @@ class ManipulationAPI:
     a base for move_end_effector(frame="body") offsets when the cameras cannot see the target),
     approach_frd (the unit direction the open fingers point along, body FRD: forward for a side
     grasp, down for one from above; "deeper into the target" is along it). Takes no sim time."""
-    p, a = self._grasp_center()
+    d = self._data()  # one snapshot for both
+    p, a = self._grasp_center(d)  # a: the grasp site's z axis, a unit vector
     return {
-      **self._gripper(),
+      **self._gripper(d),
       "grasp_center_frd": [round(float(v), 4) for v in p],
-      "approach_frd": [round(float(v), 4) for v in a / max(float(np.linalg.norm(a)), 1e-9)],
+      "approach_frd": [round(float(v), 4) for v in a],
     }
 
   # -- arm -----------------------------------------------------------------------------------------
