@@ -235,7 +235,13 @@ def _grasp_actions(obs: dict[str, Any], advice: list[str], time_left: float) -> 
       )
     )
   closer = any("approach closer" in a for a in advice)  # memory: alignment was out of reach
-  if not t.get("visible") or rng is None or rng > APPROACH_RANGE_M or closer:
+  # Without an axis the estimate is the front camera's coarse position (the wrist's geometry has
+  # not fitted it, e.g. from 1.7 m in the Factory's clear water): its height follows whatever part
+  # of the target the arm leaves in view, and an alignment that follows it closed 7 cm above a
+  # standing target's centre (pick_red_factory trial 1). The approach's standoff puts the target
+  # where the wrist camera fits it.
+  fitted = t.get("axis") is not None
+  if not t.get("visible") or rng is None or rng > APPROACH_RANGE_M or closer or not fitted:
     acts.append(
       _act(
         "approach_target",

@@ -50,6 +50,17 @@ TOP_GRASP_FRD = (0.256, 0.0, 0.484)
 TOP_APPROACH_FRD = (0.0, 0.0, 1.0)
 STANDING_COS = math.cos(math.radians(45.0))  # |axis . down| above this: a standing target
 PREGRASP = 0.08  # m: the gripper stops this far short of the target before moving in
+# m, world up: a side grasp's pre-grasp point is this much above the grasp goal, and the goal this
+# much above the target's centre. The Alpha 5 has no wrist pitch: at the home pose's reach the
+# fingers point 21 deg up, at the pre-grasp's (8 cm shorter) 34 deg, which lowers the rear of the
+# Hand-E body (its collision capsule, r 28 mm, ends 0.108 m behind the grasp centre) by
+# 0.108 (sin 34 - sin 21) = 2.2 cm. With a standing 0.151 m target's centre 7.55 cm above the
+# floor, the body then lay on the floor 8 cm short of the target and the move in timed out (the
+# first fitted alignment of pick_red_factory and pick_blue_shallow trial 1; MuJoCo contacts
+# hande_body_col-floor); at the goal itself its clearance is 0.0755 - 0.108 sin 21 - 0.028 =
+# 8 mm, less than the vehicle's station-keeping error. The 21 mm pads stay on the target's side.
+SIDE_PREGRASP_RISE = 0.03
+SIDE_GRASP_RISE = 0.01
 # m: ... and from above, this far: the wrist camera sits 51 mm behind the grasp centre (hande_base
 # camera z 0.085 against the grasp_center site's 0.136), and perception's near limit is 0.15 m
 # (perception.toml [nearfield] min_depth_m). From PREGRASP above lying pipe0 its top was 0.11 m from
@@ -526,14 +537,14 @@ class ManipulationAPI:
     above/beside it). Opens the gripper first. A standing target (axis near vertical) is taken from
     the side with the arm in front of the hull; a lying one from above with the arm hanging down in
     front, the vehicle turned along the target's axis. The gripper stops short of it (side: 0.08 m
-    behind it, then the arm moves in along a straight line, re-reading the estimate at each 2 cm
-    step; top: 0.16 m above it, where the wrist camera sees it, moves over where it is now, then
+    behind it and 3 cm higher, keeping the gripper's body off the floor, then the arm moves in
+    along a straight line, re-reading the estimate at each 2 cm step; top: 0.16 m above it, where the wrist camera sees it, moves over where it is now, then
     the vehicle descends at 5 cm/s and makes the last correction; a
     vehicle lower than that point rises to its depth first, so the arm does not hang into the
     floor).
     Uses the estimate source only (perception; ground truth only with the privileged source).
     From the side the grasp centre ends 3.5 mm past the target's centre along the approach (the
-    object sits slightly nearer the palm); from above on it. ok when it ends within 1 cm of that
+    object sits slightly nearer the palm) and 1 cm above it; from above on it. ok when it ends within 1 cm of that
     goal. Result errors: grasp_center_m; data: mode ("side" | "top"), target_position (NED m),
     estimate_age_s (sim seconds since the estimate the goal followed was taken), gripper."""
     _finite_args("align_with_target", height=height, timeout=timeout)
@@ -564,7 +575,10 @@ class ManipulationAPI:
       ax_yaw = math.atan2(axis[1], axis[0])
       yaw = min((ax_yaw, ax_yaw + math.pi), key=lambda a: abs(_wrap(a - cur)))
       yaw = _wrap(yaw)
-    goal_w = p + np.array([0.0, 0.0, -height])
+    # The goal's height above the estimated centre (world up): a side grasp keeps the gripper's
+    # body off the floor (SIDE_GRASP_RISE).
+    rise = height + (SIDE_GRASP_RISE if mode == "side" else 0.0)
+    goal_w = p + np.array([0.0, 0.0, -rise])
     rz = np.array(
       [[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]]
     )
@@ -572,6 +586,8 @@ class ManipulationAPI:
     # moves in), or above it (top: the arm hangs straight down only when fully extended, so the
     # vehicle stops higher and descends).
     pre_frd = -PREGRASP * np.asarray(app, np.float64)
+    if mode == "side":
+      pre_frd = pre_frd + np.array([0.0, 0.0, -SIDE_PREGRASP_RISE])
     veh_goal = goal_w - rz @ grasp_frd
     arm_pre = grasp_frd + pre_frd
     if mode == "top":
@@ -663,7 +679,7 @@ class ManipulationAPI:
       vp, vr = self._vehicle_pose()
       _, a = self._grasp_center()
       # GRASP_DEPTH past the centre along the approach axis: the object sits deeper in the pads.
-      return vr.T @ (q + np.array([0.0, 0.0, -height]) - vp) + depth * a
+      return vr.T @ (q + np.array([0.0, 0.0, -rise]) - vp) + depth * a
 
     def pre_body() -> np.ndarray:
       return goal_body() + pre_frd

@@ -96,6 +96,23 @@ def test_plans_follow_the_observation():
   assert [a.name for a in transfer.actions][-2:] == ["transport_to_basket", "place_in_basket"]
 
 
+def test_a_coarse_estimate_in_reach_is_approached_before_the_alignment():
+  """In reach (1.2 m) but without an axis (the front camera's coarse position, no wrist fit: the
+  Factory's clear water shows the target from the start) the plan approaches first, to where the
+  wrist camera fits it; with a fitted axis it aligns straight away."""
+
+  def names(axis):
+    obs = _obs()
+    obs["target"]["range_m"] = 1.2
+    obs["target"]["axis"] = axis
+    plan = parse_plan(HeuristicClient().answer(
+      "policy", prompts.policy_plan({}, "Pick up the red object", obs, [])))  # fmt: skip
+    return [a.name for a in plan.actions]
+
+  assert names(None)[:2] == ["approach_target", "align_gripper"]
+  assert names([0.0, 0.0, 1.0])[0] == "align_gripper"
+
+
 def test_transport_looks_for_a_destination_not_seen_yet():
   # The basket not in the observation (never seen): the program searches for it and flies there on
   # its estimate, 1 m short and 0.8 m above (as with a known position), within the action's budget.
