@@ -469,8 +469,13 @@ def _program(action: dict[str, Any], obs: dict[str, Any], sigs, cons, instructio
   elif name == "grasp_target":
     _grasp(w, obs, tname, cons, budget)
   elif name == "lift_target":
-    w.call("lift", LIFT_M)
-    w.call("hold_station", HOLD_AFTER_LIFT_S)
+    # Hold only what the lift still holds: after a slip the lift's own failure is the result the
+    # loop verifies and diagnoses (a hold after it made the program's last result an "ok").
+    if w.call("lift", LIFT_M) and w.has("hold_station"):
+      w.raw("if r.ok:")
+      w.raw(f"  r = hold_station({_lit(HOLD_AFTER_LIFT_S)})")
+    else:
+      w.call("hold_station", HOLD_AFTER_LIFT_S)
   elif name.startswith("transport_to_"):
     lm = name[len("transport_to_") :]
     p = (lms.get(lm) or {}).get("position")

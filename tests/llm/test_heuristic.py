@@ -239,6 +239,37 @@ def test_an_approach_that_stalls_in_reach_is_accepted_not_shortened():
   assert _diagnosis("approach_target", far, {}, reason="timeout")["cause"] == "not_in_range"
 
 
+class _LiftRobot:
+  """A lift that keeps or loses the object (the robot API's names)."""
+
+  def __init__(self, holds):
+    self.holds, self.calls = holds, []
+
+  def lift(self, height=0.1, timeout=30.0):
+    self.calls.append("lift")
+    return Result(self.holds, "ok" if self.holds else "the object is no longer held", {}, 6.0)
+
+  def hold_station(self, seconds):
+    self.calls.append("hold_station")
+    return Result(True, "ok", {}, seconds)
+
+
+@pytest.mark.parametrize("holds", [True, False])
+def test_the_lift_holds_only_what_it_still_holds(holds):
+  """A slip during the lift is the program's result (its last result is the lift's failure, not
+  the "ok" of a hold after it), and it wastes no hold."""
+  action = {"name": "lift_target", "goal": "g", "time_budget_s": 60.0}
+  code = HeuristicClient().answer(
+    "coding", prompts.coding(action, _obs(holding=True), {}, "", instruction="Pick up the red "
+                             "object", reference=REFERENCE))  # fmt: skip
+  src = code.split("```python\n", 1)[1].rsplit("```", 1)[0]
+  assert validate_program(src, allowed_calls=API) == [], src
+  robot = _LiftRobot(holds)
+  res = run_program(src, {"lift": robot.lift, "hold_station": robot.hold_station})
+  assert res.status == "ok" and res.ok == holds, res
+  assert robot.calls == (["lift", "hold_station"] if holds else ["lift"])
+
+
 class _StallingRobot:
   """An approach that always times out with the target 0.6 m away (the robot API's names)."""
 
