@@ -303,29 +303,76 @@ def _records(d: Path) -> list[dict]:
   return out
 
 
-def _paper_extrapolation(recs: list[dict], agg_rate: float) -> dict | None:
-  """Paper-suite wall estimate from the measured mean sim time per trial of each family and the
-  aggregate env-sim-s per wall-s; families without a measured trial use the overall mean."""
+def _sim_times(paths: list[Path]) -> dict[str, list[float]]:
+  """Sim seconds per trial, by task, from trials.jsonl files of other runs (e.g. a CPU sample whose
+  trials ran to the end, where a GPU run cut by its budget finished only the short ones)."""
+  out: dict[str, list[float]] = {}
+  for path in paths:
+    for r in _records(path.parent if path.name == "trials.jsonl" else path):
+      out.setdefault(r["task"], []).append(float(r.get("sim_time_s") or r["duration_s"]))
+  return out
+
+
+def _paper_extrapolation(
+  recs: list[dict], agg_rate: float, sim_by_task: dict[str, list[float]] | None = None
+) -> dict | None:
+  """Paper-suite wall estimate from a mean sim time per trial and the aggregate env-sim-s per
+  wall-s. The mean is, per task, that of sim_by_task (another run's records) when it has the task,
+  else the measured mean of the task's family in recs, else recs' overall mean. Also an upper
+  bound: every trial running to its time limit. Both assume the aggregate rate holds for the whole
+  suite (full batches; the draining tail runs slower)."""
   from aquacap_mjx.tasks import suite
 
-  if not recs or agg_rate <= 0:
+  if agg_rate <= 0 or not (recs or sim_by_task):
     return None
+  sim_by_task = sim_by_task or {}
   by_fam: dict[str, list[float]] = {}
   for r in recs:
     by_fam.setdefault(r["family"], []).append(float(r.get("sim_time_s") or r["duration_s"]))
-  overall = sum(sum(v) for v in by_fam.values()) / sum(len(v) for v in by_fam.values())
-  total_sim = 0.0
+  pooled = [v for vs in (by_fam or sim_by_task).values() for v in vs]
+  overall = sum(pooled) / len(pooled)
+  total_sim = upper = 0.0
+  sources = {"other_run": 0, "family": 0, "overall": 0}
   for t in suite.suite("paper"):
-    m = by_fam.get(t.family)
+    m = sim_by_task.get(t.id) or by_fam.get(t.family)
+    sources["other_run" if t.id in sim_by_task else "family" if m else "overall"] += 1
     total_sim += t.trials * (sum(m) / len(m) if m else overall)
+    upper += t.trials * float(t.time_limit_s)
   return {
     "paper_env_sim_s": round(total_sim, 1),
     "paper_wall_s": round(total_sim / agg_rate, 1),
     "paper_wall_h": round(total_sim / agg_rate / 3600, 3),
+    "paper_upper_env_sim_s": round(upper, 1),
+    "paper_upper_wall_h": round(upper / agg_rate / 3600, 3),
     "families_measured": sorted(by_fam),
-    "note": "extrapolated: measured mean sim time per trial (per family, else overall) x paper "
-    "trial counts / measured aggregate env-sim-s per wall-s; compile/setup excluded",
+    "tasks_by_sim_time_source": sources,
+    "note": "extrapolated: mean sim time per trial (per task from another run where given, else "
+    "per family measured here, else overall) x paper trial counts / measured aggregate env-sim-s "
+    "per wall-s; upper: every trial at its time limit; compile/setup excluded",
   }
+
+
+def estimate_from(result_json: Path, sim_files: list[Path]) -> int:
+  """Prints the paper-suite extrapolation of each result in a bench_eval JSON, its trial sim
+  times taken from sim_files (the GPU run's own records do not come back from a device call)."""
+  sim = _sim_times(sim_files)
+  data = json.loads(result_json.read_text())
+  print("| B | K | env-sim-s/s | paper suite sim s | wall h (extrapolated) | upper bound h | tasks "
+        "from other runs |")  # fmt: skip
+  print("|---|---|---|---|---|---|---|")
+  for r in data["results"]:
+    ex = _paper_extrapolation([], float(r["env_sim_s_per_wall_s"]), sim)
+    if ex is None:
+      print(
+        f"| {r['batch']} | {r['ticks_per_call']} | {r['env_sim_s_per_wall_s']} | - | - | - | - |"
+      )
+      continue
+    print(
+      f"| {r['batch']} | {r['ticks_per_call']} | {r['env_sim_s_per_wall_s']} "
+      f"| {ex['paper_env_sim_s']} | {ex['paper_wall_h']} | {ex['paper_upper_wall_h']} "
+      f"| {ex['tasks_by_sim_time_source']['other_run']} of 20 |"
+    )
+  return 0
 
 
 def bench_one(a, batch: int, base: Path, tpc: int = 1, agent_device: str = "auto") -> dict:
@@ -393,7 +440,7 @@ def bench_one(a, batch: int, base: Path, tpc: int = 1, agent_device: str = "auto
     "physics_share_of_run_wall": round(timing.get("physics_s", 0.0) / run_wall, 3)
     if run_wall
     else None,
-    "paper_extrapolation": _paper_extrapolation(recs, agg),
+    "paper_extrapolation": _paper_extrapolation(recs, agg, _sim_times(a.sim_times)),
     "calls": timing.get("calls"),
     "ticks": timing.get("ticks"),
     "method_s": round(timing.get("method_s", 0.0), 1),
@@ -453,7 +500,23 @@ def main() -> int:
     action="store_true",
     help="sample every thread's stack every 20 ms and report where the time goes",
   )
+  p.add_argument(
+    "--sim-times",
+    type=Path,
+    action="append",
+    default=[],
+    help="trials.jsonl (or its folder) of another run: the per-task mean sim time of its trials "
+    "feeds the paper-suite extrapolation (repeatable)",
+  )
+  p.add_argument(
+    "--estimate-from",
+    type=Path,
+    help="print the paper-suite extrapolation of a saved bench_eval JSON (with --sim-times) and "
+    "exit; runs nothing",
+  )
   a = p.parse_args()
+  if a.estimate_from:
+    return estimate_from(a.estimate_from, a.sim_times)
   a.trials = a.trials or None
   # The driver never touches a device (on a GPU it would hold memory the worker needs); the
   # worker reports the device in its timing file.
