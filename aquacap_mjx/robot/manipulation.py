@@ -55,10 +55,10 @@ PREGRASP = 0.08  # m: the gripper stops this far short of the target before movi
 # fingers point 21 deg up, at the pre-grasp's (8 cm shorter) 34 deg, which lowers the rear of the
 # Hand-E body (its collision capsule, r 28 mm, ends 0.108 m behind the grasp centre) by
 # 0.108 (sin 34 - sin 21) = 2.2 cm. With a standing 0.151 m target's centre 7.55 cm above the
-# floor, the body then lay on the floor 8 cm short of the target and the move in timed out (the
-# first fitted alignment of pick_red_factory and pick_blue_shallow trial 1; MuJoCo contacts
-# hande_body_col-floor); at the goal itself its clearance is 0.0755 - 0.108 sin 21 - 0.028 =
-# 8 mm, less than the vehicle's station-keeping error. The 21 mm pads stay on the target's side.
+# floor, the body then lay on the floor 8 cm short of the target and the move in timed out
+# (pick_red_factory trial 1, MuJoCo's contacts: hande_body_col-floor; "pre-grasp: timeout" opened
+# most grasps of agent_results.md sample 7); at the goal itself its clearance is
+# 0.0755 - 0.108 sin 21 - 0.028 = 8 mm, less than the vehicle's station-keeping error. The 21 mm pads stay on the target's side.
 SIDE_PREGRASP_RISE = 0.03
 SIDE_GRASP_RISE = 0.01
 # m: ... and from above, this far: the wrist camera sits 51 mm behind the grasp centre (hande_base
@@ -538,15 +538,16 @@ class ManipulationAPI:
     the side with the arm in front of the hull; a lying one from above with the arm hanging down in
     front, the vehicle turned along the target's axis. The gripper stops short of it (side: 0.08 m
     behind it and 3 cm higher, keeping the gripper's body off the floor, then the arm moves in
-    along a straight line, re-reading the estimate at each 2 cm step; top: 0.16 m above it, where the wrist camera sees it, moves over where it is now, then
-    the vehicle descends at 5 cm/s and makes the last correction; a
-    vehicle lower than that point rises to its depth first, so the arm does not hang into the
-    floor).
+    along a straight line, re-reading the estimate at each 2 cm step; top: 0.16 m above it, where
+    the wrist camera sees it, moves over where it is now, then the vehicle descends at 5 cm/s and
+    makes the last correction; a vehicle lower than that point rises to its depth first, so the
+    arm does not hang into the floor).
     Uses the estimate source only (perception; ground truth only with the privileged source).
     From the side the grasp centre ends 3.5 mm past the target's centre along the approach (the
-    object sits slightly nearer the palm) and 1 cm above it; from above on it. ok when it ends within 1 cm of that
-    goal. Result errors: grasp_center_m; data: mode ("side" | "top"), target_position (NED m),
-    estimate_age_s (sim seconds since the estimate the goal followed was taken), gripper."""
+    object sits slightly nearer the palm) and 1 cm above it; from above on it. ok when it ends
+    within 1 cm of that goal. Result errors: grasp_center_m; data: mode ("side" | "top"),
+    target_position (NED m), estimate_age_s (sim seconds since the estimate the goal followed was
+    taken), gripper."""
     _finite_args("align_with_target", height=height, timeout=timeout)
     if not 0.0 <= height <= 0.3:
       raise _error("align_with_target: height must be within 0..0.3 m")
