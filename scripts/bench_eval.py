@@ -308,7 +308,10 @@ def _sim_times(paths: list[Path]) -> dict[str, list[float]]:
   trials ran to the end, where a GPU run cut by its budget finished only the short ones)."""
   out: dict[str, list[float]] = {}
   for path in paths:
-    for r in _records(path.parent if path.name == "trials.jsonl" else path):
+    d = path.parent if path.name == "trials.jsonl" else path
+    if not (d / "trials.jsonl").is_file():
+      raise SystemExit(f"bench_eval: --sim-times {path}: no trials.jsonl there")
+    for r in _records(d):
       out.setdefault(r["task"], []).append(float(r.get("sim_time_s") or r["duration_s"]))
   return out
 
