@@ -58,7 +58,8 @@ PREGRASP = 0.08  # m: the gripper stops this far short of the target before movi
 # floor, the body then lay on the floor 8 cm short of the target and the move in timed out
 # (pick_red_factory trial 1, MuJoCo's contacts: hande_body_col-floor; "pre-grasp: timeout" opened
 # most grasps of agent_results.md sample 7); at the goal itself its clearance is
-# 0.0755 - 0.108 sin 21 - 0.028 = 8 mm, less than the vehicle's station-keeping error. The 21 mm pads stay on the target's side.
+# 0.0755 - 0.108 sin 21 - 0.028 = 8 mm, less than the vehicle's station-keeping error. The 21 mm
+# pads stay on the target's side.
 SIDE_PREGRASP_RISE = 0.03
 SIDE_GRASP_RISE = 0.01
 # m: ... and from above, this far: the wrist camera sits 51 mm behind the grasp centre (hande_base
@@ -690,7 +691,7 @@ class ManipulationAPI:
       # where it is now (a lying target may have rolled since the first fit).
       q = target_now()
       if np.hypot(*(q[:2] - p[:2])) > ALIGN_TOLERANCE:
-        over = q + np.array([0.0, 0.0, -height - TOP_PREGRASP]) - rz @ grasp_frd
+        over = q + np.array([0.0, 0.0, -rise - TOP_PREGRASP]) - rz @ grasp_frd
         # (Should it time out, the descent below still aims at the estimate read then.)
         self._post_vehicle(
           "align_with_target/over", {"goal": over.tolist()}, over, yaw, max(0.1, end - self._now())
@@ -699,7 +700,7 @@ class ManipulationAPI:
       gc, _ = self._grasp_center()
       q = target_now()
       _, vr = self._vehicle_pose()
-      low = q + np.array([0.0, 0.0, -height]) - vr @ gc
+      low = q + np.array([0.0, 0.0, -rise]) - vr @ gc
       r = self._post_vehicle(
         "align_with_target/descend",
         {"goal": low.tolist()},
