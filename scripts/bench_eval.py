@@ -303,6 +303,11 @@ def _records(d: Path) -> list[dict]:
   return out
 
 
+def _trial_sim_s(r: dict) -> float:
+  """Sim seconds a trial record ran (older records lack sim_time_s: their duration)."""
+  return float(r.get("sim_time_s") or r["duration_s"])
+
+
 def _sim_times(paths: list[Path]) -> dict[str, list[float]]:
   """Sim seconds per trial, by task, from trials.jsonl files of other runs (e.g. a CPU sample whose
   trials ran to the end, where a GPU run cut by its budget finished only the short ones)."""
@@ -312,7 +317,7 @@ def _sim_times(paths: list[Path]) -> dict[str, list[float]]:
     if not (d / "trials.jsonl").is_file():
       raise SystemExit(f"bench_eval: --sim-times {path}: no trials.jsonl there")
     for r in _records(d):
-      out.setdefault(r["task"], []).append(float(r.get("sim_time_s") or r["duration_s"]))
+      out.setdefault(r["task"], []).append(_trial_sim_s(r))
   return out
 
 
@@ -331,7 +336,7 @@ def _paper_extrapolation(
   sim_by_task = sim_by_task or {}
   by_fam: dict[str, list[float]] = {}
   for r in recs:
-    by_fam.setdefault(r["family"], []).append(float(r.get("sim_time_s") or r["duration_s"]))
+    by_fam.setdefault(r["family"], []).append(_trial_sim_s(r))
   pooled = [v for vs in (by_fam or sim_by_task).values() for v in vs]
   overall = sum(pooled) / len(pooled)
   total_sim = upper = 0.0
@@ -378,7 +383,14 @@ def estimate_from(result_json: Path, sim_files: list[Path]) -> int:
   return 0
 
 
-def bench_one(a, batch: int, base: Path, tpc: int = 1, agent_device: str = "auto") -> dict:
+def bench_one(
+  a,
+  batch: int,
+  base: Path,
+  tpc: int = 1,
+  agent_device: str = "auto",
+  sim_by_task: dict[str, list[float]] | None = None,
+) -> dict:
   d = base / (f"B{batch}" if tpc == 1 else f"B{batch}_K{tpc}")
   if agent_device != "auto":
     d = d.with_name(f"{d.name}_{agent_device}")
@@ -443,7 +455,7 @@ def bench_one(a, batch: int, base: Path, tpc: int = 1, agent_device: str = "auto
     "physics_share_of_run_wall": round(timing.get("physics_s", 0.0) / run_wall, 3)
     if run_wall
     else None,
-    "paper_extrapolation": _paper_extrapolation(recs, agg, _sim_times(a.sim_times)),
+    "paper_extrapolation": _paper_extrapolation(recs, agg, sim_by_task),
     "calls": timing.get("calls"),
     "ticks": timing.get("ticks"),
     "method_s": round(timing.get("method_s", 0.0), 1),
@@ -521,6 +533,7 @@ def main() -> int:
   if a.estimate_from:
     return estimate_from(a.estimate_from, a.sim_times)
   a.trials = a.trials or None
+  sim_by_task = _sim_times(a.sim_times)  # read (and checked) once, before any run
   # The driver never touches a device (on a GPU it would hold memory the worker needs); the
   # worker reports the device in its timing file.
   meta = {"command": " ".join(sys.argv), "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
@@ -534,7 +547,7 @@ def main() -> int:
     for ad in a.agent_device.split(",")
   ]
   for b, k, ad in combos:
-    r = bench_one(a, b, base, k, ad)
+    r = bench_one(a, b, base, k, ad, sim_by_task)
     results.append(r)
     print(json.dumps(r), flush=True)
     if a.out:
