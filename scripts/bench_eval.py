@@ -462,7 +462,7 @@ def bench_one(
   }
   if timing.get("stacks"):
     out["stacks"] = timing["stacks"]
-  if p.returncode not in (0, 1) and not cut:
+  if p.returncode != 0 and not cut:  # the worker returns 0 after any run: anything else is a crash
     out["stderr_tail"] = err[-2000:]
   return out
 
