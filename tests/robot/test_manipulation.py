@@ -1,7 +1,9 @@
 """Manipulation primitives (robot/manipulation.py) on the MJX backend: argument checks, refusals
 with reasons, and full grasps through the primitives with the privileged estimate source, judged
 by the task grader (tasks/grading.py grasp_update: lifted >= 5 cm and held 5 s) and by the slip of
-the object in the gripper over 20 s of lifted station keeping.
+the object in the gripper over 20 s of lifted station keeping; the side grasps also by MuJoCo's
+gripper-floor contacts (the scene pairs the pads and the Hand-E body with the floor, as the task
+families' scenes do).
 
 One compiled scene holds one object of every class the grasp tasks use (models/tasks/paper.toml
 [objects]: red/blue = objects.toml `target` standing, pipe0 = `pipe` lying, pipe1 = a shorter,
@@ -50,20 +52,37 @@ def _scene_config() -> scene.SceneConfig:
     )
     for n, k, a, p, o in OBJECTS
   )
+  # gripper_floor: the pads and the Hand-E body collide with the floor, as in the task families'
+  # scenes (scene.py family configs), so a grasp that puts them on the floor is felt and counted.
   return scene.SceneConfig(
-    name="manip_test", arm=True, floor_depth=FLOOR, objects=objs, vehicle_pos_ned=(0.0, 0.0, 0.5)
+    name="manip_test",
+    arm=True,
+    floor_depth=FLOOR,
+    objects=objs,
+    vehicle_pos_ned=(0.0, 0.0, 0.5),
+    gripper_floor=True,
   )
 
 
 def _grader(w: world.World, num_envs: int) -> st.Monitor:
   """The task grader (grading.grasp_update, the paper's grasp criterion) for object i in env i,
-  with `held` as the trial runner defines it: both finger pads touch the object's geom."""
+  with `held` as the trial runner defines it: both finger pads touch the object's geom; and
+  `floor_ticks`, the control ticks so far with a gripper geom (scene.GRIPPER_FLOOR_GEOMS) in
+  contact with the floor, from MuJoCo's contact list."""
   sc = w.scene
   cfg = grading.GraspConfig(control_dt=w.config.control_dt, lift_m=0.05, hold_s=5.0)
   bodies = jp.asarray(sc.object_bodies)
   geoms = jp.asarray(sc.object_geoms)
   pads = [int(w.mj_model.geom(n).id) for n in scene.FINGER_PADS]
   f = jp.asarray(frames.F, jp.float32)
+  floor = int(w.mj_model.geom("floor").id)
+  grip = jp.asarray([int(w.mj_model.geom(n).id) for n in scene.GRIPPER_FLOOR_GEOMS])
+
+  def on_floor(ws):
+    c = ws.data._impl.contact
+    g0, g1 = c.geom[:, 0], c.geom[:, 1]
+    pair = ((g0 == floor) & jp.isin(g1, grip)) | ((g1 == floor) & jp.isin(g0, grip))
+    return jp.any(pair & (c.dist <= 0.0))
 
   def quantities(ws, obj):
     d = ws.data
@@ -79,12 +98,17 @@ def _grader(w: world.World, num_envs: int) -> st.Monitor:
 
   def update(ms, ws, task):
     pos, held = quantities(ws, ms["obj"])
-    return {"obj": ms["obj"], "g": grading.grasp_update(cfg, ms["g"], pos, held)}
+    return {
+      "obj": ms["obj"],
+      "g": grading.grasp_update(cfg, ms["g"], pos, held),
+      "floor_ticks": ms["floor_ticks"] + on_floor(ws).astype(jp.int32),
+    }
 
   init = [
     {
       "obj": jp.asarray(i, jp.int32),
       "g": grading.grasp_init(jp.asarray(OBJECTS[i][3], jp.float32)),
+      "floor_ticks": jp.asarray(0, jp.int32),
     }
     for i in range(num_envs)
   ]
@@ -204,9 +228,12 @@ def _grasp_program(backend, env, out):
       log("low", api.move_to(float(v[0]), float(v[1]), FLOOR - LOW_M, timeout=20.0))
       rec["low_z"] = float(api._vehicle()[2])
     n_calls = len(api.calls)
+    floor_ticks = [int(backend.monitor_state(env)["floor_ticks"])]
     log("align", api.align_with_target(name))
     rec["align_calls"] = [(c["primitive"], c["result"]["reason"]) for c in api.calls[n_calls:]]
     rec["close"] = log("close", api.close_gripper())
+    floor_ticks.append(int(backend.monitor_state(env)["floor_ticks"]))
+    rec["floor_ticks"] = floor_ticks  # before the align, after the close
 
     def rel():
       gc, _ = api._grasp_center()
@@ -249,6 +276,11 @@ def grasps(backend):
         f"   {5 * (k + 1):3d} s lifted: holding {h[0]}, slip {h[1] * 1000:.1f} mm, "
         f"lift {h[2] * 100:.1f} cm"
       )
+    if "floor_ticks" in r:
+      print(
+        f"   gripper-floor contact ticks: before align {r['floor_ticks'][0]}, after close "
+        f"{r['floor_ticks'][1]}"
+      )
     if "grader" in r:
       g = r["grader"]
       print(f"   grader: success {bool(g.success)}, max lift {float(g.max_lift) * 100:.1f} cm")
@@ -283,6 +315,26 @@ def test_grasp_lift_and_hold_through_the_primitives(grasps, env):
   # t_lift), not before it: the grader counts 0.02 s control ticks from t = 0.
   assert float(g.success_tick) * 0.02 >= r["t_lift"] + 2.5
   assert math.isfinite(float(g.max_lift))
+
+
+SIDE = [i for i, c in enumerate(CLASSES) if "standing" in c or c == "red target"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env", SIDE, ids=[CLASSES[i] for i in SIDE])
+def test_a_side_grasp_keeps_the_gripper_off_the_floor(grasps, env):
+  """The standing targets' side grasps (their centres 7.55 and 12.55 cm above the floor): from
+  the align's start to the end of the close, no finger pad and not the Hand-E body touches the
+  floor in MuJoCo's contacts. (Without manipulation.py's SIDE_PREGRASP_RISE and SIDE_GRASP_RISE the
+  body's rear hangs 8.8 cm below the grasp centre at the pre-grasp, under the red target's centre
+  height: it lay on the floor and the move in timed out, pick_red_factory trial 1. Checked
+  2026-12-24 with both rises set to 0: the red target's align and close had 312 control ticks
+  with a gripper geom on the floor and the close found nothing between the pads; pipe1, whose
+  centre is 5 cm higher, had none.)"""
+  r = grasps[env]
+  assert "error" not in r, r.get("error")
+  before, after = r["floor_ticks"]
+  assert after == before, f"{after - before} control ticks with a gripper geom on the floor"
 
 
 @pytest.mark.slow
