@@ -4,11 +4,12 @@ Owns the "landmarks" field of the structured observation (CONTRACTS.md section 2
 
   detect_points
               one frame: the landmark's colour mask standing out of the floor; each connected
-              component, grown into the neighbouring saturated
-              hues, is kept only when the grown
-              blob's 3-D extent fits the landmark's known size (perception.toml `max_extent_m`), so
-              a far stretch of an orange pipe that water and white balance shift into the yellow
-              range is not taken for a 0.6 m yellow docking marker. The first kept component (by
+              component, grown into the neighbouring saturated hues (and across 1 px gaps), is
+              kept only when the grown blob's 3-D extent fits the landmark's known size
+              (perception.toml `max_extent_m`) and the landmark's own colour is most of it
+              (`landmark_own_colour_min`), so a far stretch of an orange pipe that water and white
+              balance shift into the yellow range, or its yellowed end cut by the image border, is
+              not taken for a 0.6 m yellow docking marker. The first kept component (by
               area) is ranged by the front depth (median of its back-projected points) or, beyond
               the depth's range, by the known size (range = f * size / pixels). A floating
               landmark (`max_depth_m`, the boat) must be seen at the surface: a grey water tower
@@ -326,7 +327,15 @@ def detect_points(
     grown = mask.copy()
     for c in neighbour_colours(lm.colour)[1:]:
       grown |= segment.colour_mask(bal, c)
-    _, grown_labels = cv2.connectedComponents(grown.astype(np.uint8), connectivity=8)
+    # Connected across gaps of up to `bridge` pixels (a far thin pipe, its pixels alternating
+    # between the two hue ranges, breaks into short pieces that each pass the size gate); the
+    # region measured is still the grown mask's own pixels.
+    bridge = int(vocab.segmentation_config()["landmark_bridge_px"])
+    own_min = float(vocab.segmentation_config()["landmark_own_colour_min"])
+    grown = grown.astype(np.uint8)
+    linked = cv2.dilate(grown, np.ones((2 * bridge + 1,) * 2, np.uint8)) if bridge > 0 else grown
+    _, grown_labels = cv2.connectedComponents(linked, connectivity=8)
+    grown_labels = np.where(grown > 0, grown_labels, 0)
   order = 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA], kind="stable")
   if max_extent is None and not moving:
     hit = _extended(depth, k, t_wf, labels, [i for i in order if stats[i, 4] >= min_area])
@@ -363,6 +372,10 @@ def detect_points(
       span = float(np.linalg.norm(np.percentile(wp, 95, 0) - np.percentile(wp, 5, 0)))
       if span > max_extent:
         continue
+      if region is not blob and np.count_nonzero(region & mask) < own_min * np.count_nonzero(
+        region
+      ):
+        continue  # mostly a neighbouring hue: that colour's object (an orange pipe's yellowed end)
     return p, to_world(t_wf, pts)
   return None
 

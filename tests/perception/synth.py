@@ -162,12 +162,21 @@ def frames(
   seed=0,
   wrist_rgb=False,
   t_world_body=None,
+  front_depth_sigma_per_m2=0.02,
 ):
   """A Frames-like namespace (the fields of CONTRACTS.md section 1) of both cameras."""
   kf = intrinsics(*front_size, front_hfov)
   kw = intrinsics(*wrist_size, wrist_hfov)
   rgb, fdepth, fseg = render(
-    t_world_front, kf, *front_size, cyls, water=water, floor_z=floor_z, max_range=8.0, seed=seed
+    t_world_front,
+    kf,
+    *front_size,
+    cyls,
+    water=water,
+    floor_z=floor_z,
+    max_range=8.0,
+    depth_sigma_per_m2=front_depth_sigma_per_m2,
+    seed=seed,
   )
   wrgb, wdepth, wseg = render(
     t_world_wrist, kw, *wrist_size, cyls, water=water, floor_z=floor_z, max_range=2.0, seed=seed + 1

@@ -113,6 +113,69 @@ def test_a_yellow_stretch_of_a_long_pipe_is_not_the_docking_marker():
   assert np.linalg.norm(np.asarray(out["position"])[:2] - marker.center[:2]) < 0.45
 
 
+def test_a_short_orange_piece_with_a_yellow_end_is_not_the_docking_marker():
+  # What the pool's front camera sees of the pipe's end or of a stretch cut by the image border
+  # (goto_charge_station trials 3, 5, 7): a yellowed end and its orange rest, 0.85 m in all, so
+  # the grown region fits the marker's 1.3 m gate. Yellow is a third of it (the real marker's
+  # detections: 94-100 %), so it is not the marker; the marker beside it is.
+  cam = np.array([0.0, 0.0, 1.8])
+  front = synth.look_at(cam, cam + np.array([1.0, 0.0, 0.45]))
+  piece = [_pipe(2.0, 2.25, 0.45, "yellow", dia=0.3), _pipe(2.25, 2.85, 0.45, "orange", dia=0.3)]
+  per = estimates.Perception("Go to the charge station", landmarks={"charge_station": DOCK})
+  f = synth.frames(front, front, piece)
+  yellow = segment.colour_mask(segment.white_balance(f.rgb), "yellow")
+  assert yellow.sum() >= 3 * vocab.segmentation_config()["min_area_px"]
+  assert not per.landmarks(f)["charge_station"]["visible"]
+  marker = _marker(3.0, -1.0)
+  out = per.landmarks(synth.frames(front, front, [*piece, marker]))["charge_station"]
+  assert out["visible"]
+  assert np.linalg.norm(np.asarray(out["position"])[:2] - marker.center[:2]) < 0.45
+
+
+def test_a_far_pipe_broken_into_pieces_is_not_the_docking_marker():
+  # The pool pipe's far leg (goto_charge_station trials 3, 5-7, H200 run of session 13): an orange
+  # pipe 6 m away in clear water reads yellow after white balance, and its thin image line breaks
+  # into pieces 1 px apart. Each 0.5 m piece is a yellow blob over the minimum area that, alone,
+  # fits the 0.6 m marker's size gate; bridged across the gaps (perception.toml
+  # landmark_bridge_px), the grown region is the whole 4.7 m leg. The front depth here is nearly
+  # noise-free, as the simulator's front camera (render/camera.py depth_noise off).
+  import cv2
+
+  cam = np.array([0.0, 0.0, 1.8])
+  front = synth.look_at(cam, cam + np.array([1.0, 0.0, 0.2]))
+  piece, gap, n = 0.5, 0.03, 9  # 1 px = 6.0 m / 190.7 px = 3.1 cm across the view
+  pieces = [
+    synth.Cyl(
+      np.array([6.0, -2.3 + i * (piece + gap) + piece / 2, 3.0 - 0.08]),
+      np.array([0.0, 1.0, 0.0]),
+      piece,
+      0.16,
+      scene.COLORS["orange"][:3],
+      10 + i,
+    )
+    for i in range(n)
+  ]
+
+  def frames(cyls):
+    return synth.frames(front, front, cyls, front_depth_sigma_per_m2=0.002)
+
+  per = estimates.Perception("Go to the charge station", landmarks={"charge_station": DOCK})
+  f = frames(pieces)
+  bal = segment.white_balance(f.rgb)
+  yellow = segment.colour_mask(bal, "yellow")
+  grown = yellow | segment.colour_mask(bal, "orange")
+  _, _, stats, _ = cv2.connectedComponentsWithStats(grown.astype(np.uint8), 8)
+  big = stats[1:, cv2.CC_STAT_AREA] >= vocab.segmentation_config()["min_area_px"]
+  # in pieces, each narrower than the gate: 41 px x 3.1 cm = 1.3 m (perception.toml max_extent_m)
+  assert big.sum() >= 3 and stats[1:, cv2.CC_STAT_WIDTH][big].max() < 41
+  assert not per.landmarks(f)["charge_station"]["visible"]
+  # The real marker nearer by, in the same view, is still found at its place.
+  marker = _marker(3.5, -1.2)
+  out = per.landmarks(frames([*pieces, marker]))["charge_station"]
+  assert out["visible"]
+  assert np.linalg.norm(np.asarray(out["position"])[:2] - marker.center[:2]) < 0.45
+
+
 def test_fusion_is_inverse_variance_and_ignores_a_far_outlier():
   filt = landmarks.LandmarkFilter()
   truth = np.array([8.3, 0.0, 3.8])
