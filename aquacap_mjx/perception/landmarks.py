@@ -322,8 +322,9 @@ def detect_points(
   n, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
   if n <= 1:
     return None
-  grown_labels = None
+  grown_labels, own_min = None, 0.0
   if max_extent is not None and len(neighbour_colours(lm.colour)) > 1:
+    own_min = float(vocab.segmentation_config()["landmark_own_colour_min"])
     grown = mask.copy()
     for c in neighbour_colours(lm.colour)[1:]:
       grown |= segment.colour_mask(bal, c)
@@ -331,7 +332,6 @@ def detect_points(
     # between the two hue ranges, breaks into short pieces that each pass the size gate); the
     # region measured is still the grown mask's own pixels.
     bridge = int(vocab.segmentation_config()["landmark_bridge_px"])
-    own_min = float(vocab.segmentation_config()["landmark_own_colour_min"])
     grown = grown.astype(np.uint8)
     linked = cv2.dilate(grown, np.ones((2 * bridge + 1,) * 2, np.uint8)) if bridge > 0 else grown
     _, grown_labels = cv2.connectedComponents(linked, connectivity=8)
@@ -372,10 +372,9 @@ def detect_points(
       span = float(np.linalg.norm(np.percentile(wp, 95, 0) - np.percentile(wp, 5, 0)))
       if span > max_extent:
         continue
-      if region is not blob and np.count_nonzero(region & mask) < own_min * np.count_nonzero(
-        region
-      ):
-        continue  # mostly a neighbouring hue: that colour's object (an orange pipe's yellowed end)
+      own = np.count_nonzero(region & mask) / max(np.count_nonzero(region), 1)
+      if own < own_min:  # mostly a neighbouring hue: that colour's object (a pipe's yellowed end)
+        continue
     return p, to_world(t_wf, pts)
   return None
 
