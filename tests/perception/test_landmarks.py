@@ -116,8 +116,8 @@ def test_a_yellow_stretch_of_a_long_pipe_is_not_the_docking_marker():
 def test_a_short_orange_piece_with_a_yellow_end_is_not_the_docking_marker():
   # What the pool's front camera sees of the pipe's end or of a stretch cut by the image border
   # (goto_charge_station trials 3, 5, 7): a yellowed end and its orange rest, 0.85 m in all, so
-  # the grown region fits the marker's 1.3 m gate. Yellow is a third of it (the real marker's
-  # detections: 94-100 %), so it is not the marker; the marker beside it is.
+  # the grown region fits the marker's 1.3 m gate. Yellow is a third of its length (the real
+  # marker's detections: 94-100 % yellow), so it is not the marker; the marker beside it is.
   cam = np.array([0.0, 0.0, 1.8])
   front = synth.look_at(cam, cam + np.array([1.0, 0.0, 0.45]))
   piece = [_pipe(2.0, 2.25, 0.45, "yellow", dia=0.3), _pipe(2.25, 2.85, 0.45, "orange", dia=0.3)]
@@ -133,8 +133,8 @@ def test_a_short_orange_piece_with_a_yellow_end_is_not_the_docking_marker():
 
 
 def test_a_far_pipe_broken_into_pieces_is_not_the_docking_marker():
-  # The pool pipe's far leg (goto_charge_station trials 3, 5-7, H200 run of session 13): an orange
-  # pipe 6 m away in clear water reads yellow after white balance, and its thin image line breaks
+  # The pool pipe's far leg (a scripted search in goto_charge_station trial 7, session 13): an
+  # orange pipe 6 m away in clear water reads yellow after white balance, and its thin line breaks
   # into pieces 1 px apart. Each 0.5 m piece is a yellow blob over the minimum area that, alone,
   # fits the 0.6 m marker's size gate; bridged across the gaps (perception.toml
   # landmark_bridge_px), the grown region is the whole 4.7 m leg. The front depth here is nearly

@@ -317,7 +317,7 @@ def test_grasp_lift_and_hold_through_the_primitives(grasps, env):
   assert math.isfinite(float(g.max_lift))
 
 
-SIDE = [i for i, c in enumerate(CLASSES) if "standing" in c or c == "red target"]
+SIDE = [i for i, o in enumerate(OBJECTS) if o[2] == "z"]  # standing objects: side grasps
 
 
 @pytest.mark.slow
