@@ -305,7 +305,8 @@ def detect_points(
     mask &= (depth > OWN_BODY_M) & np.isfinite(depth)
   if above is not None and lm.height_m >= 0.2:
     mask &= above | ~(depth > 0)
-  min_area = int(vocab.segmentation_config()["min_area_px"])
+  seg = vocab.segmentation_config()  # perception.toml is parsed per call: once per detection
+  min_area = int(seg["min_area_px"])
   max_extent, moving = landmark_limits(lm.key)
   max_depth = landmark_max_depth(lm.key)
   min_depth = landmark_min_depth(lm.key)
@@ -324,14 +325,14 @@ def detect_points(
     return None
   grown_labels, own_min = None, 0.0
   if max_extent is not None and len(neighbour_colours(lm.colour)) > 1:
-    own_min = float(vocab.segmentation_config()["landmark_own_colour_min"])
+    own_min = float(seg["landmark_own_colour_min"])
     grown = mask.copy()
     for c in neighbour_colours(lm.colour)[1:]:
       grown |= segment.colour_mask(bal, c)
     # Connected across gaps of up to `bridge` pixels (a far thin pipe, its pixels alternating
     # between the two hue ranges, breaks into short pieces that each pass the size gate); the
     # region measured is still the grown mask's own pixels.
-    bridge = int(vocab.segmentation_config()["landmark_bridge_px"])
+    bridge = int(seg["landmark_bridge_px"])
     grown = grown.astype(np.uint8)
     linked = cv2.dilate(grown, np.ones((2 * bridge + 1,) * 2, np.uint8)) if bridge > 0 else grown
     _, grown_labels = cv2.connectedComponents(linked, connectivity=8)
