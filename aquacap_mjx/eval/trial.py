@@ -49,7 +49,7 @@ import numpy as np
 from aquacap_mjx.robot import api as api_lib
 from aquacap_mjx.robot import control_law
 from aquacap_mjx.robot import stepper as st
-from aquacap_mjx.sim import frames, scene
+from aquacap_mjx.sim import contacts, frames, scene
 from aquacap_mjx.sim import world as world_lib
 from aquacap_mjx.tasks import grading, suite
 
@@ -186,13 +186,9 @@ class GraderMonitor:
     out["yaw"] = jp.arctan2(r[1, 0], r[0, 0])
     held = jp.array(False)
     if self.target_geom >= 0 and self.pads:
-      c = d._impl.contact
-      g0, g1 = c.geom[:, 0], c.geom[:, 1]
-      touch = c.dist <= 0.0
       held = jp.array(True)
       for pad in self.pads:
-        on = ((g0 == pad) & (g1 == self.target_geom)) | ((g1 == pad) & (g0 == self.target_geom))
-        held = held & jp.any(on & touch)
+        held = held & contacts.touching(d, pad, self.target_geom)
     out["held"] = held
     return out
 

@@ -90,7 +90,7 @@ from mujoco.mjx._src import smooth
 from aquacap_mjx.control import arm as arm_ctl
 from aquacap_mjx.control import gripper as grip_ctl
 from aquacap_mjx.control import vehicle as veh_ctl
-from aquacap_mjx.sim import frames, scene, thrusters
+from aquacap_mjx.sim import contacts, frames, scene, thrusters
 from aquacap_mjx.sim import world as world_lib
 from aquacap_mjx.tasks import grading, suite
 
@@ -489,13 +489,9 @@ class GraspEnv(TaskEnv):
   def held(self, ws: world_lib.WorldState) -> jax.Array:
     """() the grader's `held`, as the trial runner's GraderMonitor computes it: both finger pads
     have a contact with the target geom at dist <= 0 (the last substep's contacts)."""
-    c = ws.data._impl.contact
-    g0, g1 = c.geom[:, 0], c.geom[:, 1]
-    touch = c.dist <= 0.0
     out = jp.array(True)
     for pad in self.grip.pad_geoms:
-      on = ((g0 == pad) & (g1 == self.target_geom)) | ((g1 == pad) & (g0 == self.target_geom))
-      out = out & jp.any(on & touch)
+      out = out & contacts.touching(ws.data, pad, self.target_geom)
     return out
 
   def site_pos(self, ws: world_lib.WorldState) -> jax.Array:

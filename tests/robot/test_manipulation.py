@@ -23,7 +23,7 @@ import pytest
 from aquacap_mjx.robot import api as api_lib
 from aquacap_mjx.robot import control_law
 from aquacap_mjx.robot import stepper as st
-from aquacap_mjx.sim import frames, scene, world
+from aquacap_mjx.sim import contacts, frames, scene, world
 from aquacap_mjx.tasks import grading
 
 FLOOR = 1.2  # m, NED depth of the floor; the vehicle starts 0.5 m deep above the origin
@@ -79,21 +79,13 @@ def _grader(w: world.World, num_envs: int) -> st.Monitor:
   grip = jp.asarray([int(w.mj_model.geom(n).id) for n in scene.GRIPPER_FLOOR_GEOMS])
 
   def on_floor(ws):
-    c = ws.data._impl.contact
-    g0, g1 = c.geom[:, 0], c.geom[:, 1]
-    pair = ((g0 == floor) & jp.isin(g1, grip)) | ((g1 == floor) & jp.isin(g0, grip))
-    return jp.any(pair & (c.dist <= 0.0))
+    return contacts.touching(ws.data, floor, grip)
 
   def quantities(ws, obj):
     d = ws.data
-    c = d._impl.contact
-    touch = c.dist <= 0.0
     held = jp.array(True)
     for pad in pads:
-      on = ((c.geom[:, 0] == pad) & (c.geom[:, 1] == geoms[obj])) | (
-        (c.geom[:, 1] == pad) & (c.geom[:, 0] == geoms[obj])
-      )
-      held = held & jp.any(on & touch)
+      held = held & contacts.touching(d, pad, geoms[obj])
     return f @ d.xpos[bodies[obj]], held
 
   def update(ms, ws, task):
