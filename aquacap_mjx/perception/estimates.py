@@ -28,6 +28,7 @@ import numpy as np
 
 from aquacap_mjx.perception import landmarks as landmarks_lib
 from aquacap_mjx.perception import nearfield, segment, vlm, vocab
+from aquacap_mjx.sim import frames as sim_frames
 
 MODES = ("geometric", "vlm_only")
 _CONF_COARSE = 0.5  # confidence factor of a position without accepted near-field geometry
@@ -55,10 +56,6 @@ def _round(v, nd=3):
 def _yaw_of_quat(q) -> float:
   w, x, y, z = (float(a) for a in q)
   return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def _wrap_deg(a: float) -> float:
-  return (a + 180.0) % 360.0 - 180.0
 
 
 class Perception:
@@ -260,7 +257,9 @@ class Perception:
       # Too small to be the target from here: the bearing of its colour, a place to look closer.
       ray = np.linalg.solve(np.asarray(f.K_front, np.float64), [*det.cue_px, 1.0])  # z = 1
       ray_w = t_wf[:3, :3] @ ray
-      brg = _wrap_deg(math.degrees(math.atan2(ray_w[1], ray_w[0]) - self._heading(vehicle, t_wf)))
+      brg = sim_frames.wrap_deg(
+        math.degrees(math.atan2(ray_w[1], ray_w[0]) - self._heading(vehicle, t_wf))
+      )
       out["quality"]["cue_bearing_deg"] = round(brg, 2)
       # ... and its elevation (deg, + = above the horizontal): a cue low in the view is lost by
       # closing in at the same depth.
@@ -334,7 +333,7 @@ class Perception:
     yaw = Perception._heading(vehicle, t_wf)
     d = p - origin
     rng = float(np.linalg.norm(d))
-    brg = _wrap_deg(math.degrees(math.atan2(d[1], d[0]) - yaw))
+    brg = sim_frames.wrap_deg(math.degrees(math.atan2(d[1], d[0]) - yaw))
     return rng, brg
 
   # -- landmarks -------------------------------------------------------------------------------------

@@ -14,6 +14,11 @@ F = np.diag([1.0, -1.0, -1.0])
 F6 = np.diag([1.0, -1.0, -1.0, 1.0, -1.0, -1.0])
 
 
+def wrap_deg(a: float) -> float:
+  """An angle in degrees (a heading or a bearing difference) wrapped to [-180, 180)."""
+  return (a + 180.0) % 360.0 - 180.0
+
+
 def vec_frd_to_flu(v):
   """(..., 3) vector FRD -> FLU (also NED -> NWU); the map is its own inverse."""
   return v * jp.array([1.0, -1.0, -1.0]) if not isinstance(v, np.ndarray) else v * F.diagonal()

@@ -437,15 +437,18 @@ def _calls(code):
   return out
 
 
-def _plan_and_code(instruction, obs, time_left=180.0):
+def _plan_and_code(instruction, obs, time_left=180.0, time_limit=180.0):
+  """The heuristic's plan for a fresh task and each action's program (checked valid)."""
   c = HeuristicClient()
-  task = {"time_limit_s": 180.0, "time_left_s": time_left}
+  task = {"time_limit_s": time_limit, "time_left_s": time_left}
   plan = parse_plan(c.answer("policy", prompts.policy_plan(task, instruction, obs, [])))
   codes = []
   for a in plan.actions:
     msgs = prompts.coding(a.model_dump(mode="json"), obs, {}, "", instruction=instruction,
                           reference=REFERENCE)  # fmt: skip
-    codes.append(c.answer("coding", msgs)[len("```python\n") : -3])
+    code = c.answer("coding", msgs)[len("```python\n") : -3]
+    assert validate_program(code, allowed_calls=API) == [], code
+    codes.append(code)
   return plan, codes
 
 

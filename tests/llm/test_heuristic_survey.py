@@ -7,11 +7,10 @@ from __future__ import annotations
 import ast
 
 from aquacap_mjx.agent import apiref, prompts
-from aquacap_mjx.agent.plan import parse_plan
-from aquacap_mjx.agent.validate import validate_program
 from aquacap_mjx.llm import heuristic
 from aquacap_mjx.llm.heuristic import HeuristicClient
 from tests.llm.test_heuristic import _obs
+from tests.llm.test_heuristic import _plan_and_code as _plan_and_code_for
 
 REFERENCE = apiref.render_reference()
 API = frozenset(apiref.api_functions())
@@ -33,17 +32,7 @@ def _calls(code):
 
 
 def _plan_and_code(instruction, obs, time_left=360.0):
-  c = HeuristicClient()
-  task = {"time_limit_s": 360.0, "time_left_s": time_left}
-  plan = parse_plan(c.answer("policy", prompts.policy_plan(task, instruction, obs, [])))
-  codes = []
-  for a in plan.actions:
-    msgs = prompts.coding(a.model_dump(mode="json"), obs, {}, "", instruction=instruction,
-                          reference=REFERENCE)  # fmt: skip
-    code = c.answer("coding", msgs)[len("```python\n") : -3]
-    assert validate_program(code, allowed_calls=API) == [], code
-    codes.append(code)
-  return plan, codes
+  return _plan_and_code_for(instruction, obs, time_left=time_left, time_limit=360.0)
 
 
 def _landmark_obs(name, visible):
