@@ -24,6 +24,7 @@ import numpy as np
 from aquacap_mjx.robot import stepper as st
 from aquacap_mjx.robot.manipulation import ManipulationAPI
 from aquacap_mjx.robot.stepper import TrialOver
+from aquacap_mjx.sim import frames
 from aquacap_mjx.sim import scene as scene_lib
 
 __all__ = [
@@ -104,7 +105,7 @@ def _bearing_range(vehicle: np.ndarray, point: np.ndarray) -> tuple[float, float
   yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
   d = np.asarray(point, dtype=np.float64) - vehicle[:3]
   b = math.degrees(math.atan2(d[1], d[0]) - yaw)
-  return _wrap180(b), float(np.linalg.norm(d))
+  return frames.wrap_deg(b), float(np.linalg.norm(d))
 
 
 def robot_observation(backend: Any, env: int) -> dict[str, Any]:
@@ -226,10 +227,6 @@ class PrivilegedEstimates:
       }
     obs["landmarks"] = lms
     return obs
-
-
-def _wrap180(a: float) -> float:
-  return (a + 180.0) % 360.0 - 180.0
 
 
 def _r3(p: Any) -> list[float]:
@@ -583,7 +580,10 @@ class RobotAPI(ManipulationAPI):
     explores: flies steps of explore_m toward the heading with the most free water, at the current
     depth and facing along it, looking ahead every look_m on the way and after each step glance_deg
     to either side; when the water ahead is under 2 explore_m (a wall) it turns in place again and
-    takes the most open heading that does not lead back. Without clearance it flies an expanding
+    takes the most open heading with that much water that does not lead back, or one that does
+    when no other has it (a dead end); with that much water nowhere, one leg of half the free
+    water toward the most open heading (not back, where one is open). Without clearance it flies
+    an expanding
     square instead (legs of leg_m, leg_m, 2 leg_m, 2 leg_m, ... metres, facing along each leg),
     checking after every step of at most leg_m.
     altitude: first change depth to fly `altitude` m above the floor (the observation's
@@ -765,22 +765,34 @@ class RobotAPI(ManipulationAPI):
     if clear:
       came_from: float | None = None
       while True:
-        options = {
-          h: c
-          for h, c in clear.items()
-          if came_from is None or abs(_wrap180(h - came_from)) > 90.0 + 1e-6
-        } or clear
-        heading = max(options, key=lambda h: (options[h], -abs(_wrap180(h - yaw0))))
+        # A heading with room for a leg (2 explore_m of water) that does not lead back; else one
+        # that does (a dead end: before, the search turned in place there until its timeout, as
+        # the only open water lay behind it); else, with room nowhere, the most open heading (not
+        # back, where there is one), for one leg of half its free water.
+        def onward(hs: dict[float, float], back: float | None) -> dict[float, float]:
+          return {
+            h: c
+            for h, c in hs.items()
+            if back is None or abs(frames.wrap_deg(h - back)) > 90.0 + 1e-6
+          }
+
+        roomy = {h: c for h, c in clear.items() if c >= 2.0 * explore_m}
+        options = onward(roomy, came_from) or roomy or onward(clear, came_from) or clear
+        heading = max(options, key=lambda h: (options[h], -abs(frames.wrap_deg(h - yaw0))))
         self.turn_to(heading, timeout=min(max(left(), 0.1), 20.0))
-        while self._clearance_or(30.0) >= 2.0 * explore_m:
+        short = None if roomy else options[heading] / 2.0
+        while short is not None or self._clearance_or(30.0) >= 2.0 * explore_m:
           if left() <= 0:
             return over()
-          p = ahead(heading, explore_m)
+          leg, short = (explore_m if short is None else short), None
+          if leg < look_m:
+            break
+          p = ahead(heading, leg)
           if p is None:
             return self._summary("search_for_target", args, False, "workspace limit", t0)
           # Looks ahead every look_m on the way (a small target is identified only within about
           # 1 m in turbid water: a 3 m step flew over the Shallow pipes unseen).
-          v0, n_looks = self._vehicle(), max(1, int(math.ceil(explore_m / look_m - 1e-9)))
+          v0, n_looks = self._vehicle(), max(1, int(math.ceil(leg / look_m - 1e-9)))
           moved = cue_steps[0]
           for k in range(1, n_looks + 1):
             q = [float(v0[i] + k / n_looks * (p[i] - v0[i])) for i in range(2)]
@@ -997,7 +1009,7 @@ class RobotAPI(ManipulationAPI):
       if centre is not None:  # the angle swept about the structure
         az = math.degrees(math.atan2(v[1] - centre[1], v[0] - centre[0]))
         if prev_az is not None:
-          swept += _wrap180(az - prev_az)
+          swept += frames.wrap_deg(az - prev_az)
         prev_az = az
       if mapped is not None:
         d = mapped[:, :2] - v[:2]
@@ -1039,7 +1051,7 @@ class RobotAPI(ManipulationAPI):
         )  # fmt: skip
         steps += 1
       now_yaw = math.degrees(self._yaw())
-      turned += _wrap180(now_yaw - prev_yaw)
+      turned += frames.wrap_deg(now_yaw - prev_yaw)
       prev_yaw = now_yaw
 
   def inspect_pipe(

@@ -156,6 +156,34 @@ def test_search_turns_back_at_a_wall():
   assert all(POOL_N[0] < p[0] < POOL_N[1] and POOL_E[0] < p[1] < POOL_E[1] for p, _ in b.track)
 
 
+def test_search_turns_back_out_of_a_dead_end():
+  # goto_charge_station trial 4 (session 13): a leg south ended with under 2 explore_m of water
+  # ahead and to either side, and the only open water lay behind. The search turned in place there
+  # for its whole timeout (it kept every heading that leads back out). Here: legs of 4 m need 8 m
+  # of water; from 1 m north of the centre facing south, the run south ends at -3 m, where only
+  # north has 8 m. The landmark at the north end is seen from 6 m: it must be found going back.
+  b = KinematicBackend([1.0, 0.0, 2.0], yaw_deg=180.0)
+  lm = np.array([8.3, 0.0, 3.8])
+  robot = api_lib.RobotAPI(b, 0, ConeSource(b, lm, see_m=6.0))
+  r = robot.search_for_target("dock", timeout=150.0, explore_m=4.0, speed=0.5)
+  assert r.ok and r.reason == "found", r
+  assert np.linalg.norm(b.pos[:2] - lm[:2]) <= 6.0
+  assert min(p[0] for p, _ in b.track) == pytest.approx(-3.0, abs=1e-6)  # the dead end
+
+
+def test_search_with_room_for_a_leg_nowhere_flies_half_the_free_water():
+  # Legs of 6 m need 12 m of water; at the pool's centre no heading has it (10 m north and south):
+  # one leg of 5 m toward the most open heading (north, on a tie the nearer to its yaw), then the
+  # 15 m behind it have room: back south 6 m, and with 9 m left there, half of it, not back north.
+  b = KinematicBackend([0.0, 0.0, 2.0], yaw_deg=0.0)
+  robot = api_lib.RobotAPI(b, 0, ConeSource(b, [-8.0, 0.0, 3.0], see_m=4.0))
+  r = robot.search_for_target("dock", timeout=200.0, explore_m=6.0, speed=0.5, glance_deg=0.0)
+  assert r.ok and r.reason == "found", r
+  xs = [p[0] for p, _ in b.track]
+  assert max(xs) == pytest.approx(5.0, abs=1e-6)  # half of the 10 m north
+  assert all(POOL_N[0] < x < POOL_N[1] for x in xs)
+
+
 @pytest.mark.parametrize(
   "kw",
   [{"standoff": -1.0}, {"leg_m": 0.0}, {"view_offset_deg": 90.0}, {"tolerance": 0.0},
