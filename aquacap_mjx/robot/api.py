@@ -583,9 +583,8 @@ class RobotAPI(ManipulationAPI):
     takes the most open heading with that much water that does not lead back, or one that does
     when no other has it (a dead end); with that much water nowhere, one leg of half the free
     water toward the most open heading (not back, where one is open). Without clearance it flies
-    an expanding
-    square instead (legs of leg_m, leg_m, 2 leg_m, 2 leg_m, ... metres, facing along each leg),
-    checking after every step of at most leg_m.
+    an expanding square instead (legs of leg_m, leg_m, 2 leg_m, 2 leg_m, ... metres, facing along
+    each leg), checking after every step of at most leg_m.
     altitude: first change depth to fly `altitude` m above the floor (the observation's
     vehicle.altitude_m, from the front depth; skipped while the floor is not in view) and search at
     that depth: a target lying on the floor is seen only within a few metres in turbid water.

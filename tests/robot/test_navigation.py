@@ -159,7 +159,7 @@ def test_search_turns_back_at_a_wall():
 def test_search_turns_back_out_of_a_dead_end():
   # goto_charge_station trial 4 (session 13): a leg south ended with under 2 explore_m of water
   # ahead and to either side, and the only open water lay behind. The search turned in place there
-  # for its whole timeout (it kept every heading that leads back out). Here: legs of 4 m need 8 m
+  # for its whole timeout (it ruled out every heading that leads back). Here: legs of 4 m need 8 m
   # of water; from 1 m north of the centre facing south, the run south ends at -3 m, where only
   # north has 8 m. The landmark at the north end is seen from 6 m: it must be found going back.
   b = KinematicBackend([1.0, 0.0, 2.0], yaw_deg=180.0)
