@@ -186,9 +186,7 @@ class GraderMonitor:
     out["yaw"] = jp.arctan2(r[1, 0], r[0, 0])
     held = jp.array(False)
     if self.target_geom >= 0 and self.pads:
-      held = jp.array(True)
-      for pad in self.pads:
-        held = held & contacts.touching(d, pad, self.target_geom)
+      held = contacts.held(d, self.pads, self.target_geom)
     out["held"] = held
     return out
 

@@ -489,10 +489,7 @@ class GraspEnv(TaskEnv):
   def held(self, ws: world_lib.WorldState) -> jax.Array:
     """() the grader's `held`, as the trial runner's GraderMonitor computes it: both finger pads
     have a contact with the target geom at dist <= 0 (the last substep's contacts)."""
-    out = jp.array(True)
-    for pad in self.grip.pad_geoms:
-      out = out & contacts.touching(ws.data, pad, self.target_geom)
-    return out
+    return contacts.held(ws.data, self.grip.pad_geoms, self.target_geom)
 
   def site_pos(self, ws: world_lib.WorldState) -> jax.Array:
     """(3,) grasp site, world NED, after kinematics of the current configuration."""

@@ -761,6 +761,13 @@ class RobotAPI(ManipulationAPI):
     hit, clear = scan(yaw0)
     if hit is not None:
       return hit
+
+    def onward(hs: dict[float, float], back: float | None) -> dict[float, float]:
+      """The headings of hs that do not lead back (more than 90 deg from `back`)."""
+      return {
+        h: c for h, c in hs.items() if back is None or abs(frames.wrap_deg(h - back)) > 90.0 + 1e-6
+      }
+
     if clear:
       came_from: float | None = None
       while True:
@@ -768,13 +775,6 @@ class RobotAPI(ManipulationAPI):
         # that does (a dead end: before, the search turned in place there until its timeout, as
         # the only open water lay behind it); else, with room nowhere, the most open heading (not
         # back, where there is one), for one leg of half its free water.
-        def onward(hs: dict[float, float], back: float | None) -> dict[float, float]:
-          return {
-            h: c
-            for h, c in hs.items()
-            if back is None or abs(frames.wrap_deg(h - back)) > 90.0 + 1e-6
-          }
-
         roomy = {h: c for h, c in clear.items() if c >= 2.0 * explore_m}
         options = onward(roomy, came_from) or roomy or onward(clear, came_from) or clear
         heading = max(options, key=lambda h: (options[h], -abs(frames.wrap_deg(h - yaw0))))

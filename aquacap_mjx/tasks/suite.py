@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from aquacap_mjx.sim import params, scene
+from aquacap_mjx.sim import frames, params, scene
 from aquacap_mjx.tasks import grading
 
 TASKS_DIR = params.MODELS_DIR / "tasks"
@@ -706,7 +706,7 @@ def trial_init(task: TaskSpec | str, trial_index: int) -> TrialInit:
         break
     else:
       raise SuiteError(f"task {t.id}: no start outside the goal region in 1000 draws")
-    out.update(vehicle_pos_ned=_f3(pos), vehicle_yaw_deg=float((h + 180.0) % 360.0 - 180.0))
+    out.update(vehicle_pos_ned=_f3(pos), vehicle_yaw_deg=frames.wrap_deg(float(h)))
     if goal is not None:
       out["goal_ned"] = _f3(goal)
   elif kind == "boat":
@@ -791,8 +791,6 @@ def reset_trial(world: Any, init: TrialInit, qpos: np.ndarray) -> Any:
   boat at its t = 0 pose; committed to the default device (see commit)."""
   import jax
   import jax.numpy as jp
-
-  from aquacap_mjx.sim import frames
 
   state = world.reset(jax.random.PRNGKey(init.seed), qpos)
   mean = jp.asarray(frames.F @ np.asarray(init.current_mean_ned), dtype=jp.float32)

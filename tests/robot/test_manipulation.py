@@ -82,11 +82,7 @@ def _grader(w: world.World, num_envs: int) -> st.Monitor:
     return contacts.touching(ws.data, floor, grip)
 
   def quantities(ws, obj):
-    d = ws.data
-    held = jp.array(True)
-    for pad in pads:
-      held = held & contacts.touching(d, pad, geoms[obj])
-    return f @ d.xpos[bodies[obj]], held
+    return f @ ws.data.xpos[bodies[obj]], contacts.held(ws.data, pads, geoms[obj])
 
   def update(ms, ws, task):
     pos, held = quantities(ws, ms["obj"])

@@ -51,3 +51,7 @@ def test_touching_matches_mujoco_c_contact_list():
   assert bool(fn(dx, ids["floor"], others))
   assert bool(fn(dx, ids["ball"], others))
   assert not bool(fn(dx, ids["far"], np.array([ids["floor"], ids["rod"]])))
+  # held: every one of the "pads" touches the object (the box touches both the floor and the ball;
+  # the floor touches the box but not the ball)
+  assert bool(contacts.held(dx, [ids["floor"], ids["ball"]], ids["box"]))
+  assert not bool(contacts.held(dx, [ids["box"], ids["ball"]], ids["floor"]))
