@@ -67,6 +67,16 @@ PIPE_VIEW_HEIGHT_M = 0.6
 PIPE_VIEW_M = 1.6
 PIPE_SPEED = 0.3
 PIPE_SEARCH_ALTITUDE_M = 1.5
+# A search that timed out is repeated near the floor (LOW_SEARCH_ALTITUDE_M: the front camera sees
+# down to about 28 deg below the horizontal, and a small target on the floor is identified only
+# within about 1.3 m, so from 0.8 m up, pick_pipe0_shallow trial 3's start, the lying pipe is
+# never both in view and near enough; robot/api.py's CUE_* notes give the rendered ranges) and
+# within a circle about where the first failed search began (open water otherwise draws the
+# exploration straight away: that trial ended 50 m from its pipe), the circle and the squares'
+# legs widened after each further timeout (memory carries the centre and the sizes).
+LOW_SEARCH_ALTITUDE_M = 0.5
+SEARCH_RADIUS_M = (4.0, 7.0, 10.0)
+SEARCH_LEG_M = (1.0, 1.5, 2.0)
 SCAN_CLEARANCE_M = 2.5  # distance kept from a hull while circling it (waypoint fallback)
 # Hull-following scan: a camera ~2 m from the surface and ~1 m above the top sees the sides and the
 # deck inside a 30-degree cone at a few metres' range.
@@ -963,13 +973,16 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
         "continue toward the goal from the new estimate",
         {},
       )
-  if status == "budget" or (result.get("last_result") or {}).get("reason") == "timeout":
+  timed_out = status == "budget" or reason == "timeout"
+  if name.startswith("locate_") and timed_out:
+    return _search_timeout(out, name, before, cons, used.get("search_for_target", {}))
+  if timed_out:
     return out(
       "timeout",
       "the action ran out of time before its goal held",
       "replan",
       "give the action more time or split it",
-      {"speed": 0.5},
+      {},
     )
   return out(
     "postcondition_failed",
@@ -978,6 +991,36 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
     "replan",
     "revise the plan from the current state",
     {},
+  )
+
+
+def _search_timeout(out, name: str, before: dict[str, Any], cons: dict[str, Any], used) -> dict:
+  """A locate_* search that timed out: again, near the floor for the task's target (unless the
+  search already chose its altitude), within a circle about where the first failed search began;
+  a circle and squares one size up from those tried."""
+  tried = cons.get("radius_m", used.get("radius_m"))
+  k = 0 if not _num(tried) else 1 + max(i for i, r in enumerate(SEARCH_RADIUS_M) if r <= tried)
+  k = min(k, len(SEARCH_RADIUS_M) - 1)
+  corr: dict[str, Any] = {"radius_m": SEARCH_RADIUS_M[k], "leg_m": SEARCH_LEG_M[k]}
+  centre = cons.get("centre", used.get("centre"))
+  v = (before.get("vehicle") or {}).get("position")
+  if centre is None and v and all(_num(x) for x in v[:2]):
+    centre = [round(float(v[0]), 2), round(float(v[1]), 2)]
+  if centre is not None:
+    corr["centre"] = centre
+  low = name == "locate_target" and "altitude" not in used
+  alt = cons.get("altitude", LOW_SEARCH_ALTITUDE_M if low else None)
+  if alt is not None:
+    corr["altitude"] = alt
+  where = "where the first failed search began" if centre is not None else "where it begins"
+  return out(
+    "search_timeout",
+    f"the search ran out of time without seeing {name[len('locate_') :]}"
+    + (f" (within {tried:g} m of its centre)" if _num(tried) else " (exploring from its start)"),
+    "replan",
+    f"search again within {SEARCH_RADIUS_M[k]:g} m of {where}"
+    + (f", {alt:g} m above the floor" if alt is not None else ""),
+    corr,
   )
 
 

@@ -277,6 +277,9 @@ APPROACH_VIEW_DEG = 26.0
 # why), and a target lost at lift-off was not seen again from there. ARM_OUT_RAD: a joint this far
 # from its stowed angle is out.
 CLEAR_BACK_M = 0.5
+# search_for_target with radius_m: its expanding squares' legs end SQUARE_WALL_M short of the free
+# water ahead (vehicle.clearance_m, from the front depth), clear of a wall with the arm in front.
+SQUARE_WALL_M = 1.0
 ARM_OUT_RAD = 0.15
 # search_for_target with the target out of view but seen in the last LOOKBACK_MAX_AGE_S, within
 # LOOKBACK_NEAR_M: it first faces where the target was, from where that point shows
@@ -573,6 +576,8 @@ class RobotAPI(ManipulationAPI):
     glance_deg: float = 30.0,
     altitude: float | None = None,
     look_m: float = 0.3,
+    radius_m: float | None = None,
+    centre: list[float] | None = None,
   ) -> Result:
     """Searches until the estimate source reports `name` visible. First turns in place in
     `turn_step_deg` steps (one full turn), noting the free water ahead at each heading (the
@@ -588,6 +593,13 @@ class RobotAPI(ManipulationAPI):
     altitude: first change depth to fly `altitude` m above the floor (the observation's
     vehicle.altitude_m, from the front depth; skipped while the floor is not in view) and search at
     that depth: a target lying on the floor is seen only within a few metres in turbid water.
+    radius_m: search only within radius_m m (horizontally) of `centre` ([north, east] in m; by
+    default where the search begins), in open water too, where the exploration runs straight on:
+    from outside the circle it first flies to the centre, then, after the turn in place, it flies
+    expanding squares about the centre (legs of leg_m, leg_m, 2 leg_m, 2 leg_m, ... facing along
+    each, looking every look_m), each leg cut short at the circle and 1 m short of the free water
+    ahead; once a leg would be longer than the circle is wide, back to the centre and again,
+    turned 45 deg.
     Wherever it looks, the task's target ("target"), when its colour is seen but too small to
     identify (the observation's target.quality.cue_bearing_deg), is faced and approached in steps
     of 0.3 m, at most 8 times, stopping 1 m short of its range (quality.cue_range_m) when that is
@@ -621,8 +633,24 @@ class RobotAPI(ManipulationAPI):
       _finite("altitude", altitude)
       if not 0.5 <= altitude <= 20.0:
         raise RobotAPIError("altitude must be within 0.5..20 m")
+    if centre is not None and radius_m is None:
+      raise RobotAPIError("centre needs radius_m")
+    if radius_m is not None:
+      _finite("search_for_target", radius_m)
+      if not 1.0 <= radius_m <= 50.0:
+        raise RobotAPIError("radius_m must be within 1..50 m")
+      v = self._vehicle()
+      if centre is None:
+        centre = [float(v[0]), float(v[1])]
+      if not isinstance(centre, list | tuple) or len(centre) != 2:
+        raise RobotAPIError("centre must be [north, east] in m")
+      _finite("centre", *centre)
+      centre = [float(centre[0]), float(centre[1])]
+      self._check_position(*centre, float(v[2]))
     t0 = self._b.sim_time(self._env)
-    args = {"name": name, "timeout": timeout, "altitude": altitude}
+    args = {"name": name, "timeout": timeout, "altitude": altitude, "radius_m": radius_m}
+    if centre is not None:
+      args["centre"] = [round(c, 3) for c in centre]
 
     cue_steps = [0]
 
@@ -717,6 +745,71 @@ class RobotAPI(ManipulationAPI):
     def over() -> Result:
       return self._summary("search_for_target", args, False, "timeout", t0)
 
+    def to_edge(heading: float) -> float:
+      """Distance from the vehicle along heading (deg) to the search's circle (0 outside it)."""
+      v, h = self._vehicle(), math.radians(heading)
+      dn, de = float(v[0]) - centre[0], float(v[1]) - centre[1]
+      b = dn * math.cos(h) + de * math.sin(h)
+      disc = b * b - (dn * dn + de * de - radius_m * radius_m)
+      return max(-b + math.sqrt(disc), 0.0) if disc > 0 else 0.0
+
+    def squares() -> Result:
+      """Expanding squares inside the circle: from its centre, legs of leg_m, leg_m, 2 leg_m,
+      2 leg_m, ... each cut short at the circle and SQUARE_WALL_M short of the free water ahead;
+      once a leg is longer than the circle is wide, back to the centre and again, turned 45 deg."""
+      turn = 0.0
+      while True:
+        v = self._vehicle()
+        if math.hypot(centre[0] - v[0], centre[1] - v[1]) > 0.3:
+          h = math.degrees(math.atan2(centre[1] - v[1], centre[0] - v[0]))
+          self.turn_to(h, timeout=min(max(left(), 0.1), 20.0))
+          hit, _ = fly((centre[0], centre[1], float(v[2])), h)
+          if hit is not None:
+            return hit
+        heading, length = yaw0 + turn, leg_m
+        while length <= 2.0 * radius_m:
+          for _ in range(2):
+            if left() <= 0:
+              return over()
+            self.turn_to(heading, timeout=min(max(left(), 0.1), 20.0))
+            hit = found()
+            if hit is not None:
+              return hit
+            leg = min(length, to_edge(heading), self._clearance_or(30.0) - SQUARE_WALL_M)
+            if leg >= look_m:
+              p = ahead(heading, leg)
+              if p is None:
+                return self._summary("search_for_target", args, False, "workspace limit", t0)
+              hit, _ = fly(p, heading)
+              if hit is not None:
+                return hit
+            heading += 90.0
+          length += leg_m
+        turn += 45.0
+
+    def fly(p: tuple[float, float, float], heading: float) -> tuple[Result | None, bool]:
+      """Flies to p facing heading, looking every look_m on the way (a small target is identified
+      only within about 1 m in turbid water: a 3 m step flew over the Shallow pipes unseen);
+      (found, arrived). Not arrived: out of time, or it closed in on a cue (go on from here)."""
+      v0 = self._vehicle()
+      n_looks = max(1, int(math.ceil(math.hypot(p[0] - v0[0], p[1] - v0[1]) / look_m - 1e-9)))
+      moved = cue_steps[0]
+      for k in range(1, n_looks + 1):
+        q = [float(v0[i] + k / n_looks * (p[i] - v0[i])) for i in range(2)]
+        last = k == n_looks
+        self.move_to(
+          q[0], q[1], p[2], heading, speed, timeout=min(max(left(), 0.1), 60.0),
+          tolerance=0.3 if last else 0.15,
+        )  # fmt: skip
+        if last:
+          return None, True
+        if left() <= 0:
+          return None, False
+        hit = found()
+        if hit is not None or cue_steps[0] != moved:
+          return hit, False
+      return None, True
+
     def scan(yaw0: float) -> tuple[Result | None, dict[float, float]]:
       """One full turn in place; (found or None, heading -> clearance)."""
       clear: dict[float, float] = {}
@@ -758,9 +851,22 @@ class RobotAPI(ManipulationAPI):
           float(v[0]), float(v[1]), z, yaw0, speed, timeout=min(max(left(), 0.1), 60.0),
           tolerance=0.2,
         )  # fmt: skip
+    for _ in range(3 if radius_m is not None else 0):  # outside the circle: to its centre first
+      v = self._vehicle()
+      if math.hypot(centre[0] - v[0], centre[1] - v[1]) <= radius_m or left() <= 0:
+        break
+      yaw0 = math.degrees(math.atan2(centre[1] - v[1], centre[0] - v[0]))
+      self.turn_to(yaw0, timeout=min(max(left(), 0.1), 20.0))
+      hit, _ = fly((centre[0], centre[1], float(v[2])), yaw0)
+      if hit is not None:
+        return hit
+    if left() <= 0:
+      return over()
     hit, clear = scan(yaw0)
     if hit is not None:
       return hit
+    if radius_m is not None:
+      return squares()
 
     def onward(hs: dict[float, float], back: float | None) -> dict[float, float]:
       """The headings of hs that do not lead back (more than 90 deg from `back`)."""
@@ -789,25 +895,10 @@ class RobotAPI(ManipulationAPI):
           p = ahead(heading, leg)
           if p is None:
             return self._summary("search_for_target", args, False, "workspace limit", t0)
-          # Looks ahead every look_m on the way (a small target is identified only within about
-          # 1 m in turbid water: a 3 m step flew over the Shallow pipes unseen).
-          v0, n_looks = self._vehicle(), max(1, int(math.ceil(leg / look_m - 1e-9)))
-          moved = cue_steps[0]
-          for k in range(1, n_looks + 1):
-            q = [float(v0[i] + k / n_looks * (p[i] - v0[i])) for i in range(2)]
-            last = k == n_looks
-            self.move_to(
-              q[0], q[1], p[2], heading, speed, timeout=min(max(left(), 0.1), 60.0),
-              tolerance=0.3 if last else 0.15,
-            )  # fmt: skip
-            if last or left() <= 0:
-              break
-            hit = found()
-            if hit is not None:
-              return hit
-            if cue_steps[0] != moved:  # closed in on a cue: the leg starts again from here
-              break
-          if k != n_looks:
+          hit, arrived = fly(p, heading)
+          if hit is not None:
+            return hit
+          if not arrived:  # out of time, or closed in on a cue: the leg starts again from here
             continue
           for g in (0.0, glance_deg, -glance_deg) if glance_deg > 0 else (0.0,):
             if g and left() > 0:

@@ -218,6 +218,49 @@ def test_a_rise_that_loses_the_target_is_taken_back():
   assert lost["cause"] == "target_lost"
 
 
+def _search_timeout(constraints, program, start):
+  """The diagnosis of a locate_target search that timed out, begun at `start`; the vehicle ended
+  elsewhere (5 m north-east of it)."""
+  action = {"name": "locate_target", "goal": "g", "time_budget_s": 90.0}
+  before, after = _obs(visible=False), _obs(visible=False)
+  before["vehicle"]["position"] = list(start)
+  after["vehicle"]["position"] = [start[0] + 5.0, start[1] + 5.0, start[2]]
+  ver = {"passed": False, "checks": [{"name": "post: target.visible is_true", "passed": False,
+                                      "evidence": "target.visible = False (want true)"}]}  # fmt: skip
+  result = {"status": "ok", "ok": False, "last_result": {"ok": False, "reason": "timeout"}}
+  msgs = prompts.diagnosis(action, program, result, ver, before, after, constraints, [])
+  return json.loads(HeuristicClient().answer("diagnosis", msgs))
+
+
+def test_a_search_timeout_escalates_near_the_floor_and_about_where_it_began():
+  """pick_pipe0_shallow trial 3 (session 14): seven searches timed out, each diagnosed with the
+  correction speed=0.5, the speed the search already flew at; open water drew the exploration
+  50 m away from the pipe. Now: near the floor, within a circle about the first failed search's
+  start, one size up after each further timeout, the centre kept."""
+  first = _search_timeout({}, "r = search_for_target(name='target', timeout=90.0, speed=0.5)\n",
+                          (2.244, -0.774, 2.2))  # fmt: skip
+  assert first["cause"] == "search_timeout" and first["repair"] == "replan"
+  cons = {"radius_m": 4.0, "leg_m": 1.0, "centre": [2.24, -0.77], "altitude": 0.5}
+  assert first["correction"]["constraints"] == cons
+  # The next search is written with them, and may run.
+  action = {"name": "locate_target", "goal": "g", "time_budget_s": 90.0}
+  msgs = prompts.coding(action, _obs(visible=False), cons, "", instruction="Pick up the pipe",
+                        reference=REFERENCE)  # fmt: skip
+  code = HeuristicClient().answer("coding", msgs)[len("```python\n") : -3]
+  assert validate_program(code, allowed_calls=API) == [], code
+  assert "radius_m=4.0" in code and "centre=[2.24, -0.77]" in code and "altitude=0.5" in code
+  second = _search_timeout(cons, code, (-4.0, 6.0, 2.2))  # begun elsewhere: the centre stays
+  assert second["correction"]["constraints"] == dict(cons, radius_m=7.0, leg_m=1.5)
+  third = _search_timeout(dict(cons, radius_m=7.0, leg_m=1.5), code, (0.0, 0.0, 2.2))
+  assert third["correction"]["constraints"] == dict(cons, radius_m=10.0, leg_m=2.0)
+  last = _search_timeout(dict(cons, radius_m=10.0, leg_m=2.0), code, (0.0, 0.0, 2.2))
+  assert last["correction"]["constraints"] == dict(cons, radius_m=10.0, leg_m=2.0)
+  # A search that chose its own altitude (a pipe inspection's, 1.5 m up) keeps it.
+  own = _search_timeout({}, "r = search_for_target(name='target', timeout=90.0, altitude=1.5)\n",
+                        (0.0, 1.0, 2.0))  # fmt: skip
+  assert own["correction"]["constraints"] == {"radius_m": 4.0, "leg_m": 1.0, "centre": [0.0, 1.0]}
+
+
 def _stalled_obs(altitude):
   o = _obs()
   o["target"].update(range_m=0.6, position=[0.6, 0.0, 2.1])

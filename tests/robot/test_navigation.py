@@ -184,6 +184,48 @@ def test_search_with_room_for_a_leg_nowhere_flies_half_the_free_water():
   assert all(POOL_N[0] < x < POOL_N[1] for x in xs)
 
 
+class OpenWaterSource(ConeSource):
+  """ConeSource in open water: 30 m of free water ahead at every heading (the Shallow scene)."""
+
+  def observation(self, env):
+    return {"vehicle": {"clearance_m": 30.0}}
+
+
+def test_search_in_open_water_keeps_within_its_radius():
+  # pick_pipe0_shallow trial 3 (session 14): in open water every heading has 30 m of free water,
+  # so the exploration ran straight on, 50 m from the pipe by the trial's end. A landmark 3 m to
+  # the south-west, seen only from 1.5 m: without a radius the search never comes back to it.
+  lm = [-2.2, -2.0, 2.0]
+  b = KinematicBackend([0.0, 0.0, 2.0], yaw_deg=0.0)
+  r = api_lib.RobotAPI(b, 0, OpenWaterSource(b, lm, see_m=1.5)).search_for_target(
+    "x", timeout=300.0, explore_m=1.5, speed=0.5
+  )
+  assert not r.ok and max(np.hypot(p[0], p[1]) for p, _ in b.track) > 20.0
+  b = KinematicBackend([0.0, 0.0, 2.0], yaw_deg=0.0)
+  r = api_lib.RobotAPI(b, 0, OpenWaterSource(b, lm, see_m=1.5)).search_for_target(
+    "x", timeout=300.0, explore_m=1.5, speed=0.5, radius_m=4.0
+  )
+  assert r.ok and r.reason == "found", r
+  assert r.data["position"] == pytest.approx(lm)
+  assert all(np.hypot(p[0], p[1]) <= 4.0 + 1e-6 for p, _ in b.track)
+
+
+def test_search_from_outside_its_circle_flies_to_the_centre_first():
+  b = KinematicBackend([10.0, 0.0, 2.0], yaw_deg=90.0)
+  robot = api_lib.RobotAPI(b, 0, OpenWaterSource(b, [50.0, 0.0, 2.0], see_m=1.0))
+  r = robot.search_for_target("x", timeout=120.0, explore_m=1.0, radius_m=3.0, centre=[0.0, 2.0])
+  assert not r.ok and r.reason == "timeout"
+  assert robot.calls[-1]["args"]["centre"] == [0.0, 2.0]  # the trial log says where it searched
+  inside = [k for k, (p, _) in enumerate(b.track) if math.hypot(p[0], p[1] - 2.0) <= 3.0 + 1e-6]
+  assert inside and inside == list(range(inside[0], len(b.track)))  # once in, it stays in
+  way = [p for p, _ in b.track[: inside[0] + 1]]
+  # the way in runs straight from the start toward the centre (looking every 0.3 m on it)
+  assert all(
+    abs((p[1] - 0.0) * 10.0 - (p[0] - 10.0) * -2.0) / math.hypot(10, 2) < 1e-6 for p in way
+  )
+  assert all(np.linalg.norm(q[:2] - p[:2]) <= 0.3 + 1e-6 for p, q in zip(way, way[1:]))
+
+
 @pytest.mark.parametrize(
   "kw",
   [{"standoff": -1.0}, {"leg_m": 0.0}, {"view_offset_deg": 90.0}, {"tolerance": 0.0},
@@ -203,6 +245,17 @@ def test_search_checks_its_new_arguments():
     robot.search_for_target("x", explore_m=0.1)
   with pytest.raises(api_lib.RobotAPIError):
     robot.search_for_target("x", glance_deg=120.0)
+  for kw in (
+    {"radius_m": 0.5},
+    {"radius_m": float("inf")},
+    {"centre": [1.0, 2.0]},  # a centre without a radius
+    {"radius_m": 3.0, "centre": [1.0]},
+    {"radius_m": 3.0, "centre": [1.0, float("nan")]},
+    {"radius_m": 3.0, "centre": [100.0, 0.0]},  # beyond the workspace
+  ):
+    with pytest.raises(api_lib.RobotAPIError):
+      robot.search_for_target("x", **kw)
+  assert b.track == []  # nothing moved
 
 
 class HullSource:
