@@ -279,7 +279,9 @@ def _worker(out_dir: Path, cfg: dict) -> int:
     jobs=int(cfg.get("jobs", 0)),
     agent_device=cfg.get("agent_device", "auto"),
   )
-  res = runner.run_eval(opts, out_dir, quiet=True, trial_batch_cls=TimedTrialBatch)
+  res = runner.run_eval(
+    opts, out_dir, quiet=True, shard=bool(cfg.get("shard")), trial_batch_cls=TimedTrialBatch
+  )
   stop.set()
   snap = snapshot()
   snap["complete"] = res.complete
@@ -394,7 +396,10 @@ def bench_one(
   d = base / (f"B{batch}" if tpc == 1 else f"B{batch}_K{tpc}")
   if agent_device != "auto":
     d = d.with_name(f"{d.name}_{agent_device}")
+  if a.shard:
+    d = d.with_name(f"{d.name}_shard")
   cfg = {
+    "shard": a.shard,
     "ticks_per_call": tpc,
     "agent_device": agent_device,
     "suite": a.suite,
@@ -433,6 +438,7 @@ def bench_one(
     "batch": batch,
     "ticks_per_call": tpc,
     "agent_device": agent_device,
+    "shard": a.shard,
     "jobs": a.jobs,
     "device": (timing.get("meta") or {}).get("device_kind"),
     "cut_by_budget": cut,
@@ -507,6 +513,11 @@ def main() -> int:
     default="auto",
     help="comma-separated `aquacap eval --agent-device` values (auto, host, sim); every batch "
     "size and ticks per call runs with each",
+  )
+  p.add_argument(
+    "--shard",
+    action="store_true",
+    help="place each batch over every local device, as `aquacap eval --shard`",
   )
   p.add_argument("--keep", type=Path, help="keep the run folders here (default: a temp folder)")
   p.add_argument("--out", type=Path)

@@ -22,7 +22,9 @@
 #                        on one card, more processes only share its time: BENCHMARKS.md
 #                        session 7, call 1), AGENT_BATCH (default 96) envs per scene family;
 #                        AGENT_TASKS (comma-separated) narrows the tasks; AGENT_TPC: ticks per call
-#   physics              physics env-steps/s vs batch (scripts/bench_physics.py)
+#   eval_shard           eval, each batch placed over every local device (bench_eval --shard)
+#   physics              physics env-steps/s vs batch (scripts/bench_physics.py); PHYS_BATCHES
+#   physics_shard        physics, the env axis over every local device (bench_physics --shard)
 set -u
 out=${1:?usage: gpu_bench_set.sh OUT STEP[:SECONDS] ...}
 shift
@@ -35,7 +37,8 @@ ppo_args=(--num-timesteps 100000000 --num-minibatches 16 --unroll-length 10 --le
   --entropy-cost 5e-3 --save-every 5 --eval-trials 40)
 
 run_step() {
-  local step=$1 cap=$2 train_s
+  local step=$1 cap=$2 train_s shard=
+  [[ $step == *_shard ]] && shard=--shard
   # PPO: leave the evaluation about 90 s of the cap.
   train_s=$((cap > 180 ? cap - 90 : cap / 2))
   case $step in
@@ -56,10 +59,10 @@ run_step() {
     icp)
       python3 scripts/bench_perception.py --batches 1,16,64,256,1024,4096 --no-open3d \
         --out "$out/icp.json" ;;
-    eval)
+    eval|eval_shard)
       python3 scripts/bench_eval.py --batches "${BENCH_BATCHES:-48}" \
         --ticks-per-call "${BENCH_TPC:-1}" --budget-s "${BENCH_BUDGET_S:-$((cap - 60))}" \
-        ${BENCH_ARGS:-} --out "$out/eval.json" ;;
+        ${BENCH_ARGS:-} $shard --out "$out/$step.json" ;;
     agent|agent_nomem|agent_vlm|agent_single|agent_open)
       local m=${step#agent}
       case $m in ""|_) m=full ;; _nomem) m=no-memory ;; _vlm) m=vlm-perception ;;
@@ -70,9 +73,10 @@ run_step() {
         --batch "${AGENT_BATCH:-96}" --ticks-per-call "${AGENT_TPC:-1}"
       cp "$work/$step/merged/summary.md" "$out/$step.summary.md" 2>/dev/null
       cp "$work/$step/merged/trials.jsonl" "$out/$step.trials.jsonl" 2>/dev/null ;;
-    physics)
+    physics|physics_shard)
       python3 scripts/bench_physics.py --scenes open_water,grasp --hydro on \
-        --batches 1,1024,8192 --steps 50 --reps 3 ;;
+        --batches "${PHYS_BATCHES:-1,1024,8192}" --steps 50 --reps 3 $shard \
+        --out "$out/$step.json" ;;
     *) echo "unknown step $step"; return 2 ;;
   esac
 }
