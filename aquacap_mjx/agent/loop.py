@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import re
 import threading
 from collections.abc import Callable
@@ -45,6 +46,7 @@ from aquacap_mjx.llm.cache import ReplayMiss
 from aquacap_mjx.llm.protocol import ChatClient, LLMError
 
 VARIANTS = ("full", "single-agent", "no-memory", "open-loop", "vlm-perception")
+MAX_CONSTRAINT_LIST = 4  # numbers in a list-valued constraint (a point: a search's centre)
 _CODE_FENCE = re.compile(r"```(?:python|py)?\s*\n(.*?)```", re.S)
 
 
@@ -336,9 +338,7 @@ class _Agent:
       "repair": "local" if data.get("repair") == "local" else "replan",
       "correction": {
         "advice": str(corr.get("advice", ""))[:300],
-        "constraints": {
-          str(k)[:64]: v for k, v in cons.items() if isinstance(v, int | float | str | bool)
-        },
+        "constraints": {str(k)[:64]: v for k, v in cons.items() if _constraint_value(v)},
       },
     }
 
@@ -589,6 +589,18 @@ def extract_program(text: str) -> str:
   """The program in a Coding answer: the first ```python block, else the whole text."""
   m = _CODE_FENCE.search(text)
   return (m.group(1) if m else text).strip() + "\n"
+
+
+def _constraint_value(v: Any) -> bool:
+  """A constraint value a diagnosis may set: a scalar, or a list of at most MAX_CONSTRAINT_LIST
+  finite numbers (a point such as a search's centre); anything else is dropped."""
+  if isinstance(v, int | float | str | bool):
+    return True
+  return (
+    isinstance(v, list)
+    and 0 < len(v) <= MAX_CONSTRAINT_LIST
+    and all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+  )
 
 
 def _feedback(result: dict[str, Any], ver: Verification, diag: dict[str, Any]) -> str:

@@ -92,6 +92,33 @@ def test_repeated_failure_replans():
   assert "target.range_m" in _user(revise)["Failure evidence"]
 
 
+def test_a_diagnosis_keeps_scalar_and_short_number_list_constraints_only():
+  """A search's centre ([north, east]) is a list; session 15's first runs lost it, as only
+  scalars were kept. Hostile or malformed values (objects, nested or long lists, NaN) still go."""
+  cons = {
+    "centre": [1.5, -2.0], "standoff": 0.6, "flag": True, "note": "x",
+    "nested": [1.0, [2.0]], "long": [1.0, 2.0, 3.0, 4.0, 5.0], "empty": [],
+    "obj": {"__class__": 1}, "nan": [float("nan"), 1.0], "bools": [True, False],
+  }  # fmt: skip
+
+  def answer(role, messages, i):
+    if purpose(messages) == "coding" and _action_of(messages) == "approach_target":
+      return "```python\nr = hold_station(1.0)\n```"
+    if purpose(messages) == "diagnosis":
+      corr = {"advice": "a", "constraints": cons}
+      return json.dumps({"cause": "c", "diagnosis": "d", "repair": "local", "correction": corr})
+    return None
+
+  client = ScriptedClient(answer)
+  robot = FakeRobot()
+  log = run_agent(_config(max_recoveries=1), robot, FakeContext(robot), client)
+  kept = log["steps"][0]["diagnosis"]["correction"]["constraints"]
+  assert kept == {"centre": [1.5, -2.0], "standoff": 0.6, "flag": True, "note": "x"}
+  # ... and they reach the repair's Coding prompt
+  sec = _user(client.of("coding")[1])["Implementation constraints"]
+  assert json.loads(sec.split("```json\n")[1].split("```")[0]) == kept
+
+
 def test_recovery_budget_exhausted_stops():
   client = ScriptedClient(_lazy_approach)
   robot = FakeRobot()
