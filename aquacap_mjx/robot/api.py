@@ -742,8 +742,8 @@ class RobotAPI(ManipulationAPI):
         self.move_to(x, y, float(v[2]), heading, speed, timeout=min(left(), 30.0), tolerance=0.1)
       return found()
 
-    def over() -> Result:
-      return self._summary("search_for_target", args, False, "timeout", t0)
+    def over(reason: str = "timeout") -> Result:
+      return self._summary("search_for_target", args, False, reason, t0)
 
     def to_edge(heading: float) -> float:
       """Distance from the vehicle along heading (deg) to the search's circle (0 outside it)."""
@@ -779,7 +779,7 @@ class RobotAPI(ManipulationAPI):
             if leg >= look_m:
               p = ahead(heading, leg)
               if p is None:
-                return self._summary("search_for_target", args, False, "workspace limit", t0)
+                return over("workspace limit")
               hit, _ = fly(p, heading)
               if hit is not None:
                 return hit
@@ -894,7 +894,7 @@ class RobotAPI(ManipulationAPI):
             break
           p = ahead(heading, leg)
           if p is None:
-            return self._summary("search_for_target", args, False, "workspace limit", t0)
+            return over("workspace limit")
           hit, arrived = fly(p, heading)
           if hit is not None:
             return hit
@@ -932,7 +932,7 @@ class RobotAPI(ManipulationAPI):
           try:
             self._check_position(nx, ny, z)
           except RobotAPIError:
-            return self._summary("search_for_target", args, False, "workspace limit", t0)
+            return over("workspace limit")
           self.move_to(nx, ny, z, heading, speed, timeout=min(left(), 60.0), tolerance=0.2)
           x, y = nx, ny
           hit = found()
