@@ -777,10 +777,7 @@ class RobotAPI(ManipulationAPI):
               return hit
             leg = min(length, to_edge(heading), self._clearance_or(30.0) - SQUARE_WALL_M)
             if leg >= look_m:
-              p = ahead(heading, leg)
-              if p is None:
-                return over("workspace limit")
-              hit, _ = fly(p, heading)
+              hit, _ = go(heading, leg)
               if hit is not None:
                 return hit
             heading += 90.0
@@ -809,6 +806,13 @@ class RobotAPI(ManipulationAPI):
         if hit is not None or cue_steps[0] != moved:
           return hit, False
       return None, True
+
+    def go(heading: float, dist: float) -> tuple[Result | None, bool]:
+      """fly() dist m along heading; the workspace-limit result when that would leave it."""
+      p = ahead(heading, dist)
+      if p is None:
+        return over("workspace limit"), False
+      return fly(p, heading)
 
     def scan(yaw0: float) -> tuple[Result | None, dict[float, float]]:
       """One full turn in place; (found or None, heading -> clearance)."""
@@ -892,10 +896,7 @@ class RobotAPI(ManipulationAPI):
           leg, short = (explore_m if short is None else short), None
           if leg < look_m:
             break
-          p = ahead(heading, leg)
-          if p is None:
-            return over("workspace limit")
-          hit, arrived = fly(p, heading)
+          hit, arrived = go(heading, leg)
           if hit is not None:
             return hit
           if not arrived:  # out of time, or closed in on a cue: the leg starts again from here
