@@ -997,7 +997,9 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
 def _search_timeout(out, name: str, before: dict[str, Any], cons: dict[str, Any], used) -> dict:
   """A locate_* search that timed out: again, near the floor for the task's target (unless the
   search already chose its altitude), within a circle about where the first failed search began;
-  a circle and squares one size up from those tried."""
+  a circle and squares one size up from those tried. cons: the constraints the action ran under
+  ("action.param" keys, as the loop passes them)."""
+  cons = {k[len(name) + 1 :]: v for k, v in cons.items() if k.startswith(name + ".")}
   tried = cons.get("radius_m", used.get("radius_m"))
   k = 0 if not _num(tried) else 1 + max(i for i, r in enumerate(SEARCH_RADIUS_M) if r <= tried)
   k = min(k, len(SEARCH_RADIUS_M) - 1)

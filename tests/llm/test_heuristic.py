@@ -242,19 +242,33 @@ def test_a_search_timeout_escalates_near_the_floor_and_about_where_it_began():
   assert first["cause"] == "search_timeout" and first["repair"] == "replan"
   cons = {"radius_m": 4.0, "leg_m": 1.0, "centre": [2.24, -0.77], "altitude": 0.5}
   assert first["correction"]["constraints"] == cons
-  # The next search is written with them, and may run.
+  # The next search is written with them (Coding gets them without the action's prefix), and may
+  # run.
   action = {"name": "locate_target", "goal": "g", "time_budget_s": 90.0}
   msgs = prompts.coding(action, _obs(visible=False), cons, "", instruction="Pick up the pipe",
                         reference=REFERENCE)  # fmt: skip
   code = HeuristicClient().answer("coding", msgs)[len("```python\n") : -3]
   assert validate_program(code, allowed_calls=API) == [], code
   assert "radius_m=4.0" in code and "centre=[2.24, -0.77]" in code and "altitude=0.5" in code
-  second = _search_timeout(cons, code, (-4.0, 6.0, 2.2))  # begun elsewhere: the centre stays
+
+  def ran_under(c):  # the diagnosis gets them as the loop keeps them: "action.param"
+    return {f"locate_target.{k}": v for k, v in c.items()}
+
+  second = _search_timeout(ran_under(cons), code, (-4.0, 6.0, 2.2))  # begun elsewhere: same centre
   assert second["correction"]["constraints"] == dict(cons, radius_m=7.0, leg_m=1.5)
-  third = _search_timeout(dict(cons, radius_m=7.0, leg_m=1.5), code, (0.0, 0.0, 2.2))
+  third = _search_timeout(ran_under(dict(cons, radius_m=7.0, leg_m=1.5)), code, (0.0, 0.0, 2.2))
   assert third["correction"]["constraints"] == dict(cons, radius_m=10.0, leg_m=2.0)
-  last = _search_timeout(dict(cons, radius_m=10.0, leg_m=2.0), code, (0.0, 0.0, 2.2))
+  last = _search_timeout(ran_under(dict(cons, radius_m=10.0, leg_m=2.0)), code, (0.0, 0.0, 2.2))
   assert last["correction"]["constraints"] == dict(cons, radius_m=10.0, leg_m=2.0)
+  # Session 15's no-memory rerun lost the altitude on every second search: the diagnosis looked
+  # for unprefixed keys, so it read the program alone (the second case above). A program that
+  # shows none of them (another Coding answer) gets them from the constraints too.
+  plain = "r = search_for_target(name='target', timeout=90.0)\n"
+  kept = _search_timeout(ran_under(cons), plain, (0.0, 0.0, 2.2))["correction"]["constraints"]
+  assert kept["altitude"] == 0.5 and kept["centre"] == [2.24, -0.77] and kept["radius_m"] == 7.0
+  # Another action's constraints are not this search's.
+  other = _search_timeout({"locate_basket.radius_m": 10.0}, plain, (0.0, 0.0, 2.2))
+  assert other["correction"]["constraints"]["radius_m"] == 4.0
   # A search that chose its own altitude (a pipe inspection's, 1.5 m up) keeps it.
   own = _search_timeout({}, "r = search_for_target(name='target', timeout=90.0, altitude=1.5)\n",
                         (0.0, 1.0, 2.0))  # fmt: skip
