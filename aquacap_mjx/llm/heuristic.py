@@ -1001,9 +1001,12 @@ def _search_timeout(out, name: str, before: dict[str, Any], cons: dict[str, Any]
   ("action.param" keys, as the loop passes them)."""
   cons = {k[len(name) + 1 :]: v for k, v in cons.items() if k.startswith(name + ".")}
   tried = cons.get("radius_m", used.get("radius_m"))
-  k = 0 if not _num(tried) else 1 + max(i for i, r in enumerate(SEARCH_RADIUS_M) if r <= tried)
+  k = 0
+  if _num(tried):  # one size up from the largest not above what was tried
+    k = 1 + max((i for i, r in enumerate(SEARCH_RADIUS_M) if r <= tried), default=-1)
   k = min(k, len(SEARCH_RADIUS_M) - 1)
-  corr: dict[str, Any] = {"radius_m": SEARCH_RADIUS_M[k], "leg_m": SEARCH_LEG_M[k]}
+  radius = max(SEARCH_RADIUS_M[k], float(tried)) if _num(tried) else SEARCH_RADIUS_M[k]
+  corr: dict[str, Any] = {"radius_m": radius, "leg_m": SEARCH_LEG_M[k]}
   centre = cons.get("centre", used.get("centre"))
   v = (before.get("vehicle") or {}).get("position")
   if centre is None and v and all(_num(x) for x in v[:2]):
@@ -1020,7 +1023,7 @@ def _search_timeout(out, name: str, before: dict[str, Any], cons: dict[str, Any]
     f"the search ran out of time without seeing {name[len('locate_') :]}"
     + (f" (within {tried:g} m of its centre)" if _num(tried) else " (exploring from its start)"),
     "replan",
-    f"search again within {SEARCH_RADIUS_M[k]:g} m of {where}"
+    f"search again within {radius:g} m of {where}"
     + (f", {alt:g} m above the floor" if alt is not None else ""),
     corr,
   )

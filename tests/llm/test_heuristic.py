@@ -266,6 +266,11 @@ def test_a_search_timeout_escalates_near_the_floor_and_about_where_it_began():
   plain = "r = search_for_target(name='target', timeout=90.0)\n"
   kept = _search_timeout(ran_under(cons), plain, (0.0, 0.0, 2.2))["correction"]["constraints"]
   assert kept["altitude"] == 0.5 and kept["centre"] == [2.24, -0.77] and kept["radius_m"] == 7.0
+  # A radius of the program's own: the next size up (under the smallest, between two); beyond the
+  # largest, kept.
+  for own_r, want in ((2.0, 4.0), (5.0, 7.0), (40.0, 40.0)):
+    r = _search_timeout({}, f"r = search_for_target(name='target', radius_m={own_r})\n", (0, 0, 2))
+    assert r["correction"]["constraints"]["radius_m"] == want
   # Another action's constraints are not this search's.
   other = _search_timeout({"locate_basket.radius_m": 10.0}, plain, (0.0, 0.0, 2.2))
   assert other["correction"]["constraints"]["radius_m"] == 4.0
