@@ -2,7 +2,8 @@
 
 Owns `touching`, the one test of "geom A is in contact with one of geoms B", and `held`, the
 graders' "every finger pad touches the object", which the trial runner (eval/trial.py), the learned
-baseline's environments (learn/envs.py) and the manipulation tests share. Does not own the contacts themselves (MJX's collision driver and sim/collide.py).
+baseline's environments (learn/envs.py) and the manipulation tests share. Does not own the
+contacts themselves (MJX's collision driver and sim/collide.py).
 
 MJX keeps a fixed-size contact list per step: a pair's slots are present whether or not the two
 geoms meet, with their signed distance `dist` (negative in penetration, positive up to the pair's
