@@ -6,6 +6,7 @@ geometry: the goal point, the straight-line distance, the bearing the landmark m
 from __future__ import annotations
 
 import concurrent.futures
+import itertools
 import math
 
 import numpy as np
@@ -223,7 +224,7 @@ def test_search_from_outside_its_circle_flies_to_the_centre_first():
   assert all(
     abs((p[1] - 0.0) * 10.0 - (p[0] - 10.0) * -2.0) / math.hypot(10, 2) < 1e-6 for p in way
   )
-  assert all(np.linalg.norm(q[:2] - p[:2]) <= 0.3 + 1e-6 for p, q in zip(way, way[1:]))
+  assert all(np.linalg.norm(q[:2] - p[:2]) <= 0.3 + 1e-6 for p, q in itertools.pairwise(way))
 
 
 @pytest.mark.parametrize(
