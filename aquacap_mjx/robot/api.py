@@ -759,11 +759,8 @@ class RobotAPI(ManipulationAPI):
       once a leg is longer than the circle is wide, back to the centre and again, turned 45 deg."""
       turn = 0.0
       while True:
-        v = self._vehicle()
-        if math.hypot(centre[0] - v[0], centre[1] - v[1]) > 0.3:
-          h = math.degrees(math.atan2(centre[1] - v[1], centre[0] - v[0]))
-          self.turn_to(h, timeout=min(max(left(), 0.1), 20.0))
-          hit, _ = fly((centre[0], centre[1], float(v[2])), h)
+        if off_centre() > 0.3:
+          hit, _ = to_centre()
           if hit is not None:
             return hit
         heading, length = yaw0 + turn, leg_m
@@ -783,6 +780,20 @@ class RobotAPI(ManipulationAPI):
             heading += 90.0
           length += leg_m
         turn += 45.0
+
+    def off_centre() -> float:
+      """Horizontal distance from the vehicle to the search's centre."""
+      v = self._vehicle()
+      return math.hypot(centre[0] - v[0], centre[1] - v[1])
+
+    def to_centre() -> tuple[Result | None, float]:
+      """Faces the search's centre and flies there at the current depth, looking on the way;
+      (found, the heading flown)."""
+      v = self._vehicle()
+      h = math.degrees(math.atan2(centre[1] - v[1], centre[0] - v[0]))
+      self.turn_to(h, timeout=min(max(left(), 0.1), 20.0))
+      hit, _ = fly((centre[0], centre[1], float(v[2])), h)
+      return hit, h
 
     def fly(p: tuple[float, float, float], heading: float) -> tuple[Result | None, bool]:
       """Flies to p facing heading, looking every look_m on the way (a small target is identified
@@ -856,12 +867,9 @@ class RobotAPI(ManipulationAPI):
           tolerance=0.2,
         )  # fmt: skip
     for _ in range(3 if radius_m is not None else 0):  # outside the circle: to its centre first
-      v = self._vehicle()
-      if math.hypot(centre[0] - v[0], centre[1] - v[1]) <= radius_m or left() <= 0:
+      if off_centre() <= radius_m or left() <= 0:
         break
-      yaw0 = math.degrees(math.atan2(centre[1] - v[1], centre[0] - v[0]))
-      self.turn_to(yaw0, timeout=min(max(left(), 0.1), 20.0))
-      hit, _ = fly((centre[0], centre[1], float(v[2])), yaw0)
+      hit, yaw0 = to_centre()
       if hit is not None:
         return hit
     if left() <= 0:
