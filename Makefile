@@ -24,8 +24,9 @@ demo: $(STAMP)
 	$(VENV)/bin/aquacap demo
 
 # Two workers (CI has 2 cores); a test file stays on one worker, so its compiled fixtures are shared.
+# The 20 slowest tests are listed at the end (CI runs near its 90 min limit: see what to trim).
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile
+	$(PY) -m pytest -q -n 2 --dist loadfile --durations=20
 
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
