@@ -66,7 +66,6 @@ class NearfieldConfig:
   support_max_deg: float = 0.0
   support_contact_m: float = 0.01
   support_chi2: float = 9.21
-  topple_contact_m: float = 0.0
   depth_sigma_per_m2: float = 0.02
   rmse_noise_k: float = 1.0
   corr_noise_k: float = 3.0
@@ -454,21 +453,11 @@ def estimate(
   vert = vert / jp.maximum(jp.linalg.norm(vert), 1e-9)
   cos_v = jp.abs(jp.dot(a_fit, vert))
   tol = jp.cos(jp.deg2rad(cfg.axis_tol_deg))
-  lying = cos_v <= jp.sin(jp.deg2rad(cfg.axis_tol_deg))
-  toppled = jp.array(False)
-  if cfg.topple_contact_m > 0:
-    # A standing target that fell over (a grasp that slips at lift-off tips it) lies on its side on
-    # the background surface: a lying fit whose lowest point touches that plane is the target as it
-    # now lies, not a wrong axis. A lying fit off the plane is still rejected.
-    cos_p = jp.abs(jp.dot(a_fit, plane_n))
-    h_low = (
-      jp.dot(c_fit, plane_n)
-      - plane_off
-      - 0.5 * length * cos_p
-      - radius * jp.sqrt(jp.maximum(1.0 - cos_p**2, 0.0))
-    )
-    toppled = has_plane & lying & (jp.abs(h_low) <= cfg.topple_contact_m + 2.0 * sigma)
-  axis_ok = jp.select([pose_code == 1, pose_code == 2], [(cos_v >= tol) | toppled, lying], True)
+  axis_ok = jp.select(
+    [pose_code == 1, pose_code == 2],
+    [cos_v >= tol, cos_v <= jp.sin(jp.deg2rad(cfg.axis_tol_deg))],
+    True,
+  )
   checks = [
     (~seed_valid, "no_prior"),
     (~in_image, "out_of_wrist_view"),

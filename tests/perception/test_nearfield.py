@@ -3,8 +3,6 @@ the known cylinder poses, the axis hypotheses, region growing among distractors,
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jp
 import numpy as np
@@ -188,34 +186,11 @@ def test_gate_too_few_points_in_turbid_water():
 
 
 def test_gate_axis_direction():
-  # A lying fit of a standing target that does not rest on the floor (here 6 cm above it) is a
-  # wrong axis; a standing fit of a lying target always is.
   c = _lying(length=0.15)
-  raised = dataclasses.replace(c, center=c.center - np.array([0.0, 0.0, 0.06]))
-  wrist = _wrist_view(raised.center, 0.4, 40.0)
-  f = synth.frames(wrist, wrist, [raised], wrist_size=WRIST)
-  assert _gate(f, raised.center, length=0.15, dia=0.04, pose="standing") == (
-    "axis_direction",
-    False,
-  )
-  assert _gate(f, raised.center, length=0.15, dia=0.04, pose="lying") == ("ok", True)
-  s = _standing()
-  wrist = _wrist_view(s.center, 0.4, 40.0)
-  f = synth.frames(wrist, wrist, [s], wrist_size=WRIST)
-  assert _gate(f, s.center, length=0.15, dia=0.04, pose="lying") == ("axis_direction", False)
-
-
-@pytest.mark.parametrize("yaw_deg", [0.0, 60.0])
-def test_a_toppled_standing_target_is_accepted_as_it_lies(yaw_deg):
-  # A standing target that fell over (a slip at lift-off) lies on its side on the floor: accepted
-  # with its true, horizontal axis (the known pose of the rendered cylinder).
-  c = _lying(length=0.15, yaw_deg=yaw_deg)
-  wrist = _wrist_view(c.center, 0.4, 40.0, azimuth_deg=20.0)
+  wrist = _wrist_view(c.center, 0.4, 40.0)
   f = synth.frames(wrist, wrist, [c], wrist_size=WRIST)
-  r, t_wo = _run(f, c.center, length=c.length, dia=c.diameter, pose="standing")
-  assert bool(r.accepted), nearfield.REASONS[int(r.reason)]
-  assert np.linalg.norm(t_wo[:3, 3] - c.center) < 0.02
-  assert _axis_err(t_wo[:3, 2], c.axis) < 5.0
+  assert _gate(f, c.center, length=0.15, dia=0.04, pose="standing") == ("axis_direction", False)
+  assert _gate(f, c.center, length=0.15, dia=0.04, pose="lying") == ("ok", True)
 
 
 def test_gate_wrong_model_is_rejected():
