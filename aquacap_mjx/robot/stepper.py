@@ -31,6 +31,7 @@ import jax.numpy as jp
 import mujoco
 import numpy as np
 
+from aquacap_mjx.control.vehicle import wrap_angle
 from aquacap_mjx.sim import frames, scene
 from aquacap_mjx.sim import world as world_lib
 
@@ -173,10 +174,6 @@ class Backend(Protocol):
   def pause(self, env: int) -> None: ...
 
   def resume(self, env: int) -> None: ...
-
-
-def _wrap(a: jax.Array) -> jax.Array:
-  return (a + jp.pi) % (2 * jp.pi) - jp.pi
 
 
 def yaw_of(quat_wxyz: jax.Array) -> jax.Array:
@@ -467,7 +464,7 @@ class MjxBatchBackend:
     if w.has_vehicle:
       vs = w.vehicle_state_ned(ws.data)
       pos_err = jp.linalg.norm(vs[:3] - sp.vehicle_goal(t))
-      yaw_err = jp.abs(_wrap(yaw_of(vs[3:7]) - sp.vehicle_yaw))
+      yaw_err = jp.abs(wrap_angle(yaw_of(vs[3:7]) - sp.vehicle_yaw))
       speed = jp.linalg.norm(vs[7:10])
     else:
       pos_err = yaw_err = speed = jp.array(0.0)
