@@ -999,7 +999,7 @@ def _search_timeout(out, name: str, before: dict[str, Any], cons: dict[str, Any]
   search already chose its altitude), within a circle about where the first failed search began;
   a circle and squares one size up from those tried. cons: the constraints the action ran under
   ("action.param" keys, as the loop passes them)."""
-  cons = {k[len(name) + 1 :]: v for k, v in cons.items() if k.startswith(name + ".")}
+  cons = _own_constraints(cons, name)
   tried = cons.get("radius_m", used.get("radius_m"))
   k = 0
   if _num(tried):  # one size up from the largest not above what was tried
@@ -1027,6 +1027,14 @@ def _search_timeout(out, name: str, before: dict[str, Any], cons: dict[str, Any]
     + (f", {alt:g} m above the floor" if alt is not None else ""),
     corr,
   )
+
+
+def _own_constraints(cons: Mapping[str, Any], action: str) -> dict[str, Any]:
+  """The constraints of a prompt's merged dict ("action.param" keys) that name `action`, keyed by
+  the parameter alone. (agent/memory.py's `for_action` does the same on the agent's side; this
+  module reads only the prompt's text and never imports the agent.)"""
+  prefix = action + "."
+  return {k[len(prefix) :]: v for k, v in cons.items() if k.startswith(prefix)}
 
 
 def _num(v: Any) -> bool:
@@ -1110,7 +1118,7 @@ class HeuristicClient:
       return "```python\n" + "\n".join(body) + "\n```"
     if "Robot API reference" in s:  # single agent: plan + programs, written now
       for a in plan["actions"]:
-        own = {k.split(".", 1)[1]: v for k, v in cons.items() if k.startswith(a["name"] + ".")}
+        own = _own_constraints(cons, a["name"])
         a["code"] = _program(a, obs, sigs, own, instruction)
       return json.dumps(plan, sort_keys=True)
     return json.dumps(plan, sort_keys=True)
