@@ -57,7 +57,12 @@ class VehicleControlConfig:
   rate_gain: float = 12.0  # 1/s: angular rate error -> angular acceleration (T200 lag: PM ~40 deg)
   tilt_integral_gain: float = 20.0  # 1/s^3; roll/pitch targets never step, so no zone is needed
   yaw_integral_gain: float = 6.0  # 1/s^3
-  yaw_integral_zone: float = math.radians(3.0)  # rad
+  # rad. Wider than the largest steady heading error the P loop leaves under the scenes' currents:
+  # the current's moment across the arm depends on the heading, so each turn must learn its own
+  # bias. At 3 deg the Sea's 0.49 m/s held turns 3.8-5.5 deg off, outside the zone, for good (the
+  # API's 3 deg heading check then timed out). Within the loop's linear range (the rate setpoint
+  # saturates at max_yaw_rate / yaw_gain = 15 deg), so a turn's approach winds up little.
+  yaw_integral_zone: float = math.radians(10.0)
   att_integral_limit: float = 10.0  # rad/s^2 of bias angular acceleration (~3 N m on the bare hull)
   max_speed: float = 0.5  # m/s, translational speed setpoint cap
   max_yaw_rate: float = math.radians(30.0)  # rad/s

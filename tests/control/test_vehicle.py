@@ -331,18 +331,68 @@ def test_modes_track_their_targets(open_water_results, open_water_rollout):
 
 
 # -- closed loop, with the arm (slow: the arm scenes compile for a minute on two cores) ------------
-@pytest.mark.slow
-def test_arm_open_steps_settle_without_overshoot(arm_open_current):
+# The Sea scenes' mean current (scenes.toml, up to water.toml's 0.5 m/s cap), here as in
+# inspect_pipe_sea trial 2 (0.49 m/s toward 201 deg): across the arm it turns the robot, by a moment
+# that depends on the heading, so the new heading's bias must be learnt after every turn.
+SEA_CURRENT_NED = (-0.46, -0.18, 0.0)
+SEA_HEADINGS_DEG = tuple(range(45, 360, 45))
+
+
+@pytest.fixture(scope="module")
+def arm_open_results(arm_open_current):
+  """One batch (one compile) of the arm scene: the 0.2 m/s step cases, and turns in place to
+  every 45 deg heading in the Sea's 0.49 m/s current after station keeping at heading 0."""
   ro = cl.make_rollout(arm_open_current, SECONDS)
   steps = {"x": 1.0, "y": 1.0, "z": 1.0, "yaw": math.radians(45.0)}
   cases = cl.step_cases(steps, warm=True) + cl.step_cases(steps, warm=False)
+  origin = vc.station_keeping((0.0, 0.0, 0.0), 0.0)
+  for h in SEA_HEADINGS_DEG:
+    cases.append(
+      {
+        "name": f"sea turn {h}",
+        "turn_deg": h,
+        "first": origin,
+        "second": vc.station_keeping((0.0, 0.0, 0.0), math.radians(h)),
+        "switch": cl.WARM_UP,
+        "current": SEA_CURRENT_NED,
+      }
+    )
   out = cl.run_cases(ro, cases, seed=2)
+  return ro, cases, out
+
+
+@pytest.mark.slow
+def test_arm_open_steps_settle_without_overshoot(arm_open_results):
+  ro, cases, out = arm_open_results
   assert not out["faulted"].any()
   rows = cl.step_figures(ro, out, cases)
   print("\n" + cl.format_figures("vehicle + arm (no floor), 0.2 m/s current (noise on)", rows))
   _check_steps(rows)
-  # The arm holds its home pose (static-load compensation) through every manoeuvre.
-  assert np.abs(out["arm_q"] - np.asarray(ro.arm.home)).max() < 0.02
+  # The arm holds its home pose (static-load compensation) through every manoeuvre (of the 0.2 m/s
+  # cases; the Sea cases, in a current 2.5x as fast, are not held to this bound).
+  steps = [i for i, c in enumerate(cases) if "axis" in c]
+  assert np.abs(out["arm_q"][steps] - np.asarray(ro.arm.home)).max() < 0.02
+
+
+@pytest.mark.slow
+def test_turns_in_place_settle_at_every_heading_in_the_sea_current(arm_open_results):
+  """A turn in place must end within the robot API's heading tolerance (3 deg) wherever the
+  current comes from. With the yaw integral confined to 3 deg of the goal, the current's moment
+  held the heading 3.8-5.5 deg off at 45, 90 and 225 deg, outside the integral's zone, for good:
+  turn_to timed out there and the Sea's searches spent their time turning (inspect_pipe_sea
+  trial 2 never found the pipe)."""
+  ro, cases, out = arm_open_results
+  t = ro.times
+  after = t > cl.WARM_UP + 1e-9
+  for i, c in enumerate(cases):
+    if "turn_deg" not in c:
+      continue
+    yaw = cl.euler(out["x"][i][after][:, 3:7])[:, 2]
+    err = np.degrees(np.abs(np.angle(np.exp(1j * (yaw - math.radians(c["turn_deg"]))))))
+    m = cl.step_metrics(t[after] - cl.WARM_UP, err, 0.0, 0.0, math.degrees(cl.SETTLE_YAW_TOL))
+    print(c["name"], f"settle {m['settle']:.2f} s, final error {err[-1]:.2f} deg")
+    assert m["settle"] < SECONDS - cl.WARM_UP, (c["name"], m)
+    assert err[-1] < math.degrees(cl.SETTLE_YAW_TOL), (c["name"], err[-1])
 
 
 @pytest.mark.slow
