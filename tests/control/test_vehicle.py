@@ -1,6 +1,6 @@
 """Vehicle controller: feed-forward terms against hand-derived Fossen values, the control law's
 modes and limits, and closed-loop step responses in a 0.2 m/s current (open water; with the arm:
-slow tests).
+slow tests), and, with the arm, turns in place in the Sea's 0.49 m/s current.
 
 Step figures are printed (pytest -s shows them): settling time to 5 cm / 2 deg, overshoot,
 cross-axis deviation, tilt, peak speed and the least allocation scale.
