@@ -310,11 +310,6 @@ def euler_from_quat(q: jax.Array) -> jax.Array:
   return euler_from_mat(quat_to_mat(q))
 
 
-def wrap_angle(a: jax.Array) -> jax.Array:
-  """Angle in [-pi, pi)."""
-  return (a + jp.pi) % (2 * jp.pi) - jp.pi
-
-
 def _euler_rates_to_body(euler: jax.Array, rates: jax.Array) -> jax.Array:
   """Body rates (p, q, r) of Euler angle rates (Fossen 2011, eq. 2.28 inverted)."""
   sr, cr = jp.sin(euler[0]), jp.cos(euler[0])
@@ -382,7 +377,7 @@ def vehicle_control(
 
   # Attitude: Euler errors -> rate setpoints (roll, pitch to 0 always) -> body angular acceleration.
   eul = euler_from_mat(rot)
-  yaw_err = jp.where(held[3], wrap_angle(target.yaw - eul[2]), 0.0)
+  yaw_err = jp.where(held[3], frames.wrap_rad(target.yaw - eul[2]), 0.0)
   eul_rate = _body_to_euler_rates(eul, nu[3:])
   tilt_rate = jp.clip(-cfg.tilt_gain * eul[:2], -cfg.max_tilt_rate, cfg.max_tilt_rate)
   yaw_rate = jp.where(
@@ -430,7 +425,7 @@ def vehicle_control(
     "rate_setpoint": w_sp,
     "pos_error": target.pos_ned - pos,
     "euler": eul,
-    "yaw_error": wrap_angle(target.yaw - eul[2]),
+    "yaw_error": frames.wrap_rad(target.yaw - eul[2]),
   }
   return VehicleControlState(lin_integral=lin_i, att_integral=att_i), wrench, info
 

@@ -575,8 +575,8 @@ class ManipulationAPI:
       # Head along the target's axis (of its two directions, the one nearer the current heading):
       # the pads' width then lies along the axis and the fingers close across it.
       ax_yaw = math.atan2(axis[1], axis[0])
-      yaw = min((ax_yaw, ax_yaw + math.pi), key=lambda a: abs(_wrap(a - cur)))
-      yaw = _wrap(yaw)
+      yaw = min((ax_yaw, ax_yaw + math.pi), key=lambda a: abs(frames.wrap_rad(a - cur)))
+      yaw = frames.wrap_rad(yaw)
     # The goal's height above the estimated centre (world up): a side grasp keeps the gripper's
     # body off the floor (SIDE_GRASP_RISE).
     rise = height + (SIDE_GRASP_RISE if mode == "side" else 0.0)
@@ -884,7 +884,3 @@ class ManipulationAPI:
       self._now() - t0,
       {**base, "released": True, "gripper": self._gripper()},
     )
-
-
-def _wrap(a: float) -> float:
-  return (a + math.pi) % (2 * math.pi) - math.pi

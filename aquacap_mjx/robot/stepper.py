@@ -31,7 +31,6 @@ import jax.numpy as jp
 import mujoco
 import numpy as np
 
-from aquacap_mjx.control.vehicle import wrap_angle
 from aquacap_mjx.sim import frames, scene
 from aquacap_mjx.sim import world as world_lib
 
@@ -464,7 +463,7 @@ class MjxBatchBackend:
     if w.has_vehicle:
       vs = w.vehicle_state_ned(ws.data)
       pos_err = jp.linalg.norm(vs[:3] - sp.vehicle_goal(t))
-      yaw_err = jp.abs(wrap_angle(yaw_of(vs[3:7]) - sp.vehicle_yaw))
+      yaw_err = jp.abs(frames.wrap_rad(yaw_of(vs[3:7]) - sp.vehicle_yaw))
       speed = jp.linalg.norm(vs[7:10])
     else:
       pos_err = yaw_err = speed = jp.array(0.0)

@@ -7,6 +7,8 @@ x: F = diag(1, -1, -1). Every conversion between the two goes through this modul
 
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jp
 import numpy as np
 
@@ -17,6 +19,12 @@ F6 = np.diag([1.0, -1.0, -1.0, 1.0, -1.0, -1.0])
 def wrap_deg(a: float) -> float:
   """An angle in degrees (a heading or a bearing difference) wrapped to [-180, 180)."""
   return (a + 180.0) % 360.0 - 180.0
+
+
+def wrap_rad(a):
+  """An angle in radians wrapped to [-pi, pi): a Python float, a NumPy or a JAX array (the float
+  constants are weakly typed, so a float32 array stays float32)."""
+  return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def vec_frd_to_flu(v):

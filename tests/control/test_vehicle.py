@@ -403,12 +403,3 @@ def test_grasp_scene_steps_up_without_overshoot(grasp_rollout_results):
   )
   assert rows
   _check_steps(rows)
-
-
-def test_wrap_angle_matches_the_complex_argument():
-  # Reference: the argument of exp(i a), NumPy's (-pi, pi]; the points avoid the +-pi seam, where
-  # the two conventions differ by 2 pi.
-  a = np.array([0.0, 0.5, -0.5, 3.0, -3.0, 3.3, -3.3, 7.0, -7.0, 20.0, -20.0, 100.0])
-  got = np.asarray(vc.wrap_angle(jp.asarray(a, jp.float32)), np.float64)
-  np.testing.assert_allclose(got, np.angle(np.exp(1j * a)), atol=1e-4)  # float32 at 100 rad
-  assert np.all((got >= -np.pi) & (got < np.pi))
