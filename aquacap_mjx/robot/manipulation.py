@@ -72,21 +72,29 @@ SIDE_GRASP_RISE = 0.01
 # 0.19 m away and the pipe's sides 0.19-0.23 m: inside the near-field's band.
 TOP_PREGRASP = 0.16
 RISE_FIRST_M = 0.05  # m: a top grasp from this much below its pre-grasp depth rises there first
-# m: the grasp centre goes this far past the target's axis along the approach, so the object sits
-# nearer the palm than the pads' middle (still on their straight part, +-6.5 mm). It was set against
-# an outward creep that came from MJX's capsule-cylinder contact (sim/collide.py now replaces it);
-# kept because the holds below were measured with it (red target: 3.9 mm of slip, mostly down,
-# over 20 s lifted).
-GRASP_DEPTH = 0.0035
-# Top grasps aim at the pads' middle instead (no GRASP_DEPTH): the vehicle, not the arm, makes the
-# last correction there (to 3-4 mm), and GRASP_DEPTH plus that error put lying pipe0 8.6 mm toward
-# the palm, past the pads' straight part, on their rounded ends; the squeeze then pushed it further
-# toward the palm until it left the fingers 7 s after the lift (pick_pipe0_shallow trial 0: the
-# GPU calibration's one pipe0 failure, and on CPU with a polled hold).
-TOP_GRASP_DEPTH = 0.0
+# Both grasps aim the grasp centre at the pads' middle, the target's axis crossing their straight
+# part (+-6.5 mm along the approach, models/alpha5_hande.xml) with the most margin either way. Past
+# it, on the rounded ends, the squeeze pushes the object further toward the palm until it leaves the
+# fingers. Aiming 3.5 mm past the axis did that twice: a top grasp's last vehicle correction (3-4 mm
+# off) put lying pipe0 8.6 mm toward the palm (pick_pipe0_shallow trial 0), and a side grasp's arm
+# overshoot (see ARM_SETTLE) put the red target 7.6 mm there, out during the 0.3 m lift
+# (transfer_red_shallow trials 0 and 2; tests/robot/test_manipulation.py env 3). The 3.5 mm was
+# set against an outward creep that came from MJX's capsule-cylinder contact, which sim/collide.py
+# replaces.
 WAYPOINT_STEP = 0.02  # m between IK waypoints on a straight end-effector path
 ALIGN_TOLERANCE = 0.01  # m: grasp centre within this of the goal counts as aligned
-FINE_TOLERANCE = 0.001  # m: a final residual above this gets one corrective step
+FINE_TOLERANCE = 0.001  # m: a final residual above this gets a corrective step
+# The end of a straight arm line (the side grasp's move in, move_end_effector) waits ARM_SETTLE s
+# of sim time before it reads the residual, and corrects it up to FINE_STEPS times. An arm command
+# is done once every joint is within ARM_TOLERANCE (0.03 rad, up to 15 mm at the pads), while the
+# joints are still closing in. A residual read then and aimed past overshot: the side grasp's one
+# correction put the red target's axis 7.6 mm toward the palm from the pads' middle (goal 3.5 mm
+# then), past their straight part (+-6.5 mm, models/alpha5_hande.xml). On the rounded ends the
+# squeeze pushed it further in, and it left the fingers during the 0.3 m lift
+# (transfer_red_shallow trials 0 and 2; measured in a 0.2 m/s current along the approach,
+# tests/robot/test_manipulation.py env 3).
+ARM_SETTLE = 0.6  # s: the servos' 0.5 rad/s (about 5 time constants), as SAG_SETTLE
+FINE_STEPS = 2
 ARM_TOLERANCE = 0.03  # rad: an arm command is done when every joint is this close
 # rad: a straight-line waypoint (2 cm) never needs more joint motion on one elbow branch; more means
 # the IK found the target on another branch only
@@ -285,10 +293,12 @@ class ManipulationAPI:
     timeout_end: float,
     wrist_roll=None,
     step: float = WAYPOINT_STEP,
+    fine: bool = True,
   ):
     """Moves the grasp centre to goal_fn() (body FRD, re-evaluated at every waypoint: the vehicle
-    drifts) along a straight line in waypoints of `step` m. Returns (Result of the last arm command
-    or a refusal, final error m)."""
+    drifts) along a straight line in waypoints of `step` m; fine: settles and corrects the end
+    (_fine), else it ends once the last waypoint's joints are within ARM_TOLERANCE. Returns (Result
+    of the last arm command or a refusal, final error m)."""
     last = None
     for _ in range(200):
       d = self._data()
@@ -328,21 +338,34 @@ class ManipulationAPI:
         trace(name, args, last)
       if last.reason == "fault":
         return last, dist
+      if final and fine:
+        return self._fine(name, args, goal_fn, wp, wrist_roll, timeout_end, last)
       if final:
         here, _ = self._grasp_center()
-        goal = np.asarray(goal_fn(), np.float64)
-        err = float(np.linalg.norm(goal - here))
-        if err > FINE_TOLERANCE and last.ok:
-          # One corrective step: aim past the goal by the residual (the servos' steady error).
-          sol = self._ik(goal + (goal - here), None, wrist_roll)
-          left = timeout_end - self._now()
-          if sol.reachable and left > 0.05:
-            last = self._post_arm(name + "/fine", args, sol.joints, min(left, 5.0), ARM_TOLERANCE)
-            here, _ = self._grasp_center()
-            new_err = float(np.linalg.norm(np.asarray(goal_fn()) - here))
-            err = new_err
-        return last, err
+        return last, float(np.linalg.norm(np.asarray(goal_fn(), np.float64) - here))
     return last, float("nan")
+
+  def _fine(self, name, args, goal_fn, cmd, wrist_roll, timeout_end, last):
+    """The end of a straight line: lets the arm settle on the last waypoint `cmd` (body FRD), then
+    up to FINE_STEPS corrections aim past the goal by the servos' steady error (cmd minus where the
+    grasp centre settled). Returns (Result, final error m)."""
+    cmd = np.asarray(cmd, np.float64)
+    err = float("nan")
+    for k in range(FINE_STEPS + 1):
+      if last.ok and timeout_end - self._now() > ARM_SETTLE:
+        self._run(name + "/settle", {}, {}, st.WAIT, ARM_SETTLE)
+      here, _ = self._grasp_center()
+      goal = np.asarray(goal_fn(), np.float64)
+      err = float(np.linalg.norm(goal - here))
+      if k == FINE_STEPS or err <= FINE_TOLERANCE or not last.ok:
+        break
+      cmd = goal + (cmd - here)
+      sol = self._ik(cmd, None, wrist_roll)
+      left = timeout_end - self._now()
+      if not sol.reachable or left <= 0.05:
+        break
+      last = self._post_arm(name + "/fine", args, sol.joints, min(left, 5.0), ARM_TOLERANCE)
+    return last, err
 
   # -- gripper -------------------------------------------------------------------------------------
   def open_gripper(self, width: float | None = None, timeout: float = 5.0):
@@ -544,11 +567,10 @@ class ManipulationAPI:
     makes the last correction; a vehicle lower than that point rises to its depth first, so the
     arm does not hang into the floor).
     Uses the estimate source only (perception; ground truth only with the privileged source).
-    From the side the grasp centre ends 3.5 mm past the target's centre along the approach (the
-    object sits slightly nearer the palm) and 1 cm above it; from above on it. ok when it ends
-    within 1 cm of that goal. Result errors: grasp_center_m; data: mode ("side" | "top"),
-    target_position (NED m), estimate_age_s (sim seconds since the estimate the goal followed was
-    taken), gripper."""
+    The grasp centre (the pads' middle) ends on the target's centre, from the side 1 cm above it.
+    ok when it ends within 1 cm of that goal. Result errors: grasp_center_m; data: mode ("side" |
+    "top"), target_position (NED m), estimate_age_s (sim seconds since the estimate the goal
+    followed was taken), gripper."""
     _finite_args("align_with_target", height=height, timeout=timeout)
     if not 0.0 <= height <= 0.3:
       raise _error("align_with_target: height must be within 0..0.3 m")
@@ -659,8 +681,6 @@ class ManipulationAPI:
         {**data, "gripper": self._gripper()},
       )
 
-    depth = GRASP_DEPTH if mode == "side" else TOP_GRASP_DEPTH
-
     # The goal follows the estimate, but only a fitted one (with an axis: near-field geometry, or
     # the privileged pose). Close in, the wrist camera is inside its minimum range and the arm
     # hides the target from the front camera, so what remains is a coarse front position, biased
@@ -679,9 +699,7 @@ class ManipulationAPI:
     def goal_body() -> np.ndarray:
       q = target_now()
       vp, vr = self._vehicle_pose()
-      _, a = self._grasp_center()
-      # GRASP_DEPTH past the centre along the approach axis: the object sits deeper in the pads.
-      return vr.T @ (q + np.array([0.0, 0.0, -rise]) - vp) + depth * a
+      return vr.T @ (q + np.array([0.0, 0.0, -rise]) - vp)
 
     def pre_body() -> np.ndarray:
       return goal_body() + pre_frd
@@ -711,7 +729,8 @@ class ManipulationAPI:
         speed=0.05,
       )
     else:
-      r, _ = self._line("align_with_target/pregrasp", pre_body, app, end)
+      # The approach below re-aims from wherever this ends: no settling here.
+      r, _ = self._line("align_with_target/pregrasp", pre_body, app, end, fine=False)
     if not r.ok:
       return _result(
         False,

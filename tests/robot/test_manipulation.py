@@ -7,8 +7,9 @@ families' scenes do).
 
 One compiled scene holds one object of every class the grasp tasks use (models/tasks/paper.toml
 [objects]: red/blue = objects.toml `target` standing, pipe0 = `pipe` lying, pipe1 = a shorter,
-thinner `pipe` standing; blue differs from red in colour only), 3 m apart on the floor; env i of a
-3-env batch grasps object i, so all three share one compile.
+thinner `pipe` standing; blue differs from red in colour only), 3 m apart on the floor. Envs 0-2 of
+the batch grasp object i each in still water; env 3 grasps the red target again in a current along
+the approach and lifts it as far as the transfer task does. All four share one compile.
 """
 
 from __future__ import annotations
@@ -16,7 +17,9 @@ from __future__ import annotations
 import math
 import threading
 
+import jax
 import jax.numpy as jp
+import mujoco
 import numpy as np
 import pytest
 
@@ -39,10 +42,19 @@ OBJECTS = (
     {"length": 0.25, "diameter": 0.035, "mass": 1.048},  # paper.toml [objects.pipe1]
   ),
 )
-CLASSES = ("red target", "pipe0 (lying)", "pipe1 (standing)")
+LIFT = 0.1  # m
+TRANSFER_LIFT = 0.3  # m: the transfer task's lift (llm/heuristic.py LIFT_M)
+# Env i of the batch: (object index in OBJECTS, mean current NED m/s, lift m). The vehicle starts
+# south of every object, so it heads north to each: env 3's 0.2 m/s flows along its approach, from
+# behind. In it the red target's side grasp ended with its axis 7.6 mm toward the palm from the
+# pads' middle, past their straight part, and the squeeze pushed it out of the fingers 7.8 s into
+# the 0.3 m lift (2026-12-25, before manipulation.py's ARM_SETTLE; transfer_red_shallow trials 0
+# and 2 lost it so in the Shallow current). With it: -2.0 mm, held.
+STILL = (0.0, 0.0, 0.0)
+ENVS = ((0, STILL, LIFT), (1, STILL, LIFT), (2, STILL, LIFT), (0, (0.2, 0.0, 0.0), TRANSFER_LIFT))
+CLASSES = ("red target", "pipe0 (lying)", "pipe1 (standing)", "red target, 0.2 m/s along")
 HOLD_S = 20.0  # s of lifted station keeping the brief asks for
 LOW_M = 0.41  # m above the floor the lying pipe's align starts from (pick_pipe0_shallow trial 0)
-LIFT = 0.1  # m
 
 
 def _scene_config() -> scene.SceneConfig:
@@ -65,7 +77,7 @@ def _scene_config() -> scene.SceneConfig:
 
 
 def _grader(w: world.World, num_envs: int) -> st.Monitor:
-  """The task grader (grading.grasp_update, the paper's grasp criterion) for object i in env i,
+  """The task grader (grading.grasp_update, the paper's grasp criterion) for env i's object,
   with `held` as the trial runner defines it: both finger pads touch the object's geom; and
   `floor_ticks`, the control ticks so far with a gripper geom (scene.GRIPPER_FLOOR_GEOMS) in
   contact with the floor, from MuJoCo's contact list."""
@@ -94,8 +106,8 @@ def _grader(w: world.World, num_envs: int) -> st.Monitor:
 
   init = [
     {
-      "obj": jp.asarray(i, jp.int32),
-      "g": grading.grasp_init(jp.asarray(OBJECTS[i][3], jp.float32)),
+      "obj": jp.asarray(ENVS[i][0], jp.int32),
+      "g": grading.grasp_init(jp.asarray(OBJECTS[ENVS[i][0]][3], jp.float32)),
       "floor_ticks": jp.asarray(0, jp.int32),
     }
     for i in range(num_envs)
@@ -109,9 +121,21 @@ def manip_world():
   return world.World(_scene_config(), world.WorldConfig(current_noise=True))
 
 
+def _initial_state(w: world.World) -> world.WorldState:
+  """Envs 0-2 as make_backend seeds them for 3 envs (seed 0); env 3 takes env 2's noise stream
+  (the stream env 3 lost the target in, above) with its own mean current."""
+  keys = jax.random.split(jax.random.PRNGKey(0), 3)
+  s = jax.vmap(w.reset)(jp.concatenate([keys, keys[2:]]))
+  mean = jp.asarray(np.stack([frames.F @ np.asarray(c) for _, c, _ in ENVS]), jp.float32)
+  return s.replace(current=mean, current_mean=mean)
+
+
 @pytest.fixture(scope="module")
 def backend(manip_world):
-  b = control_law.make_backend(manip_world, len(OBJECTS), monitor=_grader(manip_world, 3))
+  n = len(ENVS)
+  b = control_law.make_backend(
+    manip_world, n, monitor=_grader(manip_world, n), initial_state=_initial_state(manip_world)
+  )
   b.start()
   yield b
   b.stop()
@@ -170,8 +194,6 @@ def test_unreachable_end_effector_targets_are_refused_with_a_reason(backend):
 def test_gripper_state_gives_the_grasp_centre_between_the_pads(backend, manip_world):
   """grasp_center_frd against MuJoCo's own kinematics (CPU): the midpoint of the two finger pads,
   in the vehicle body frame FRD, after an arm move to a known body-frame point."""
-  import mujoco
-
   api = _api(backend, 2)
   goal = (0.55, 0.05, 0.15)
   r = api.move_end_effector(*goal)
@@ -193,9 +215,29 @@ def test_gripper_state_gives_the_grasp_centre_between_the_pads(backend, manip_wo
 
 
 # -- full grasps -----------------------------------------------------------------------------------
-def _grasp_program(backend, env, out):
+def _crossing(w: world.World, backend, env: int, name: str) -> float:
+  """Where the object's axis crosses the finger pads, m along the approach from the pads' middle
+  (+ out of the jaws, - toward the palm): the closest points of the pad capsules' mid-line and the
+  object's axis, from MuJoCo's own kinematics (CPU) of the env's joint state."""
+  m = w.mj_model
+  d = mujoco.MjData(m)
+  d.qpos[:] = np.asarray(backend.env_data(env).qpos)
+  mujoco.mj_kinematics(m, d)
+  pads = [m.geom(n).id for n in scene.FINGER_PADS]
+  mid = np.mean([d.geom_xpos[g] for g in pads], axis=0)
+  ap = d.geom_xmat[pads[0]].reshape(3, 3)[:, 2]  # a capsule's axis: along the approach
+  ap = ap if ap @ (mid - d.xpos[m.body("hande_base").id]) > 0 else -ap
+  body = m.body(name).id
+  ax = d.xmat[body].reshape(3, 3)[:, 2]  # the cylinder's axis
+  w0 = mid - d.xpos[body]
+  b = float(ap @ ax)
+  return float((b * (ax @ w0) - ap @ w0) / (1.0 - b * b))
+
+
+def _grasp_program(w, backend, env, out):
   api = _api(backend, env)
-  name = OBJECTS[env][0]
+  name = OBJECTS[ENVS[env][0]][0]
+  lift = ENVS[env][2]
   rec = {"steps": []}
   out[env] = rec
 
@@ -229,8 +271,9 @@ def _grasp_program(backend, env, out):
       return vr.T @ (np.asarray(backend.object_pose(env, name)[:3]) - vp) - gc
 
     rec["rel0"] = rel()
-    rec["lift"] = log("lift", api.lift(LIFT))
-    rec["t_lift"] = backend.sim_time(env)
+    rec["crossing"] = [_crossing(w, backend, env, name)]  # after the close, then per hold
+    rec["t_lift0"] = backend.sim_time(env)
+    rec["lift"] = log("lift", api.lift(lift))
     rec["holds"] = []
     for _ in range(int(HOLD_S / 5.0)):
       api.hold_station(5.0)
@@ -239,16 +282,18 @@ def _grasp_program(backend, env, out):
       rec["holds"].append(
         (g["holding"], float(np.linalg.norm(rel() - rec["rel0"])), float(rec["p0"][2] - p[2]))
       )
+      rec["crossing"].append(_crossing(w, backend, env, name))
     rec["grader"] = backend.monitor_state(env)["g"]
   except Exception as e:  # recorded; the test asserts on it
     rec["error"] = repr(e)
 
 
 @pytest.fixture(scope="module")
-def grasps(backend):
+def grasps(manip_world, backend):
   out: dict[int, dict] = {}
   threads = [
-    threading.Thread(target=_grasp_program, args=(backend, i, out)) for i in range(len(OBJECTS))
+    threading.Thread(target=_grasp_program, args=(manip_world, backend, i, out))
+    for i in range(len(ENVS))
   ]
   for t in threads:
     t.start()
@@ -264,6 +309,9 @@ def grasps(backend):
         f"   {5 * (k + 1):3d} s lifted: holding {h[0]}, slip {h[1] * 1000:.1f} mm, "
         f"lift {h[2] * 100:.1f} cm"
       )
+    if "crossing" in r:
+      c = ", ".join(f"{v * 1000:+.1f}" for v in r["crossing"])
+      print(f"   axis across the pads, mm from their middle (close, then per hold): {c}")
     if "floor_ticks" in r:
       print(
         f"   gripper-floor contact ticks: before align {r['floor_ticks'][0]}, after close "
@@ -278,10 +326,11 @@ def grasps(backend):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("env", range(len(OBJECTS)), ids=CLASSES)
+@pytest.mark.parametrize("env", range(len(ENVS)), ids=CLASSES)
 def test_grasp_lift_and_hold_through_the_primitives(grasps, env):
-  """approach -> align -> close -> lift 10 cm -> still held 5 s later, lifted >= 5 cm, and the task
-  grader (lifted >= 5 cm and held 5 s) reports success after the lift began."""
+  """approach -> align -> close -> lift (10 cm; env 3: 30 cm) -> still held 5 s later, lifted
+  >= 5 cm, and the task grader (lifted >= 5 cm and held 5 s) reports success after the lift
+  began."""
   r = grasps[env]
   assert "error" not in r, r.get("error")
   if "low_z" in r:  # the align started LOW_M above the floor: it rose before moving the arm,
@@ -295,17 +344,17 @@ def test_grasp_lift_and_hold_through_the_primitives(grasps, env):
   assert holding and lift >= 0.05
   # The arm keeps its pose under the object's weight (lift() cancels the servos' sag: pipe1's
   # 7.9 N sagged the pads 6.7 cm), so the object rises with the vehicle, up to its slip.
-  assert lift >= LIFT - 0.01, lift
+  assert lift >= ENVS[env][2] - 0.01, lift
   g = r["grader"]
   assert bool(g.success)
   assert float(g.max_lift) >= 0.05
-  # Success came 5 s or more after the lift began (it takes ~2.2 s at 0.05 m/s and ended at
-  # t_lift), not before it: the grader counts 0.02 s control ticks from t = 0.
-  assert float(g.success_tick) * 0.02 >= r["t_lift"] + 2.5
+  # Success came 5 s or more after the lift began (lifted 5 cm, then held 5 s), not before it:
+  # the grader counts 0.02 s control ticks from t = 0.
+  assert float(g.success_tick) * 0.02 >= r["t_lift0"] + 5.0
   assert math.isfinite(float(g.max_lift))
 
 
-SIDE = [i for i, o in enumerate(OBJECTS) if o[2] == "z"]  # standing objects: side grasps
+SIDE = [i for i, e in enumerate(ENVS) if OBJECTS[e[0]][2] == "z"]  # standing objects: side grasps
 
 
 @pytest.mark.slow
@@ -326,7 +375,7 @@ def test_a_side_grasp_keeps_the_gripper_off_the_floor(grasps, env):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("env", range(len(OBJECTS)), ids=CLASSES)
+@pytest.mark.parametrize("env", range(len(ENVS)), ids=CLASSES)
 def test_held_for_20_s_of_lifted_station_keeping(grasps, env):
   """20 s of lifted station keeping: held all along and the object moves < 5 mm in the gripper.
   (Measured 2026-12-14: red target 3.7 mm, pipe0 1.6 mm, pipe1 2.2 mm after 20 s, mostly down
@@ -337,6 +386,27 @@ def test_held_for_20_s_of_lifted_station_keeping(grasps, env):
   # pipe1 is now a 1.048 kg steel pipe (7.9 N in water, was 1.4 N): the contacts' soft-friction
   # creep grows with the load, and it slid 7.1 mm down through the pads in 20 s (2026-12-14),
   # along its own 0.25 m length, still squeezed with 65 N per pad; allowed 10 mm.
-  limit = 0.010 if CLASSES[env] == "pipe1 (standing)" else 0.005
+  # Env 3's 0.3 m lift takes 6 s more at 0.05 m/s, under the same creep (the red target's
+  # ~0.2 mm/s): 5.4 mm after 20 s (2026-12-25); allowed 7 mm.
+  limit = {2: 0.010, 3: 0.007}.get(env, 0.005)
   for holding, slip, lift in r["holds"]:
     assert holding and slip < limit and lift >= 0.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env", range(len(ENVS)), ids=CLASSES)
+def test_the_object_sits_on_the_pads_straight_part(grasps, env, manip_world):
+  """After the close, the object's axis crosses the finger pads within 4 mm of their middle along
+  the approach, and stays on their straight part (the capsules' segment, +-6.5 mm, read from the
+  model) through the lift and 20 s of holding. Off it, on the capsules' rounded ends, the
+  contact normal tilts toward the palm and the squeeze pushes the object further in, out of the
+  fingers: env 3 before manipulation.py's ARM_SETTLE (see ENVS)."""
+  r = grasps[env]
+  assert "error" not in r and len(r.get("crossing", [])) == 1 + int(HOLD_S / 5.0), r.get("error")
+  m = manip_world.mj_model
+  half = float(m.geom_size[m.geom(scene.FINGER_PADS[0]).id][1])  # the capsule's half-length
+  assert half == pytest.approx(0.0065)  # models/alpha5_hande.xml: fromto z 0.0305..0.0435
+  close, *held = r["crossing"]
+  assert abs(close) <= 0.004, f"{close * 1000:+.1f} mm from the pads' middle after the close"
+  for c in held:
+    assert abs(c) < half, f"{c * 1000:+.1f} mm: off the pads' straight part"
