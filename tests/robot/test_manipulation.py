@@ -49,7 +49,7 @@ TRANSFER_LIFT = 0.3  # m: the transfer task's lift (llm/heuristic.py LIFT_M)
 # behind. In it the red target's side grasp ended with its axis 7.6 mm toward the palm from the
 # pads' middle, past their straight part, and the squeeze pushed it out of the fingers 7.8 s into
 # the 0.3 m lift (2026-12-25, before manipulation.py's ARM_SETTLE; transfer_red_shallow trials 0
-# and 2 lost it so in the Shallow current). With it: -2.0 mm, held.
+# and 2 lost it so in the Shallow current). With it: +0.6 mm, held.
 STILL = (0.0, 0.0, 0.0)
 ENVS = ((0, STILL, LIFT), (1, STILL, LIFT), (2, STILL, LIFT), (0, (0.2, 0.0, 0.0), TRANSFER_LIFT))
 CLASSES = ("red target", "pipe0 (lying)", "pipe1 (standing)", "red target, 0.2 m/s along")
