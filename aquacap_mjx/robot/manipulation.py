@@ -93,7 +93,7 @@ FINE_TOLERANCE = 0.001  # m: a final residual above this gets a corrective step
 # squeeze pushed it further in, and it left the fingers during the 0.3 m lift
 # (transfer_red_shallow trials 0 and 2; measured in a 0.2 m/s current along the approach,
 # tests/robot/test_manipulation.py env 3).
-ARM_SETTLE = 0.6  # s: the servos' 0.5 rad/s (about 5 time constants), as SAG_SETTLE
+ARM_SETTLE = 0.6  # s of sim time: the servos' settling (0.5 rad/s, about 5 time constants)
 FINE_STEPS = 2
 ARM_TOLERANCE = 0.03  # rad: an arm command is done when every joint is this close
 # rad: a straight-line waypoint (2 cm) never needs more joint motion on one elbow branch; more means
@@ -110,7 +110,7 @@ LIFT_SPEED = (
 )
 SAG_TOLERANCE = 0.01  # rad: a held load's residual joint sag that lift() leaves alone
 SAG_STEPS = 3  # set-point corrections for a held load (see _hold_arm_under_load)
-SAG_SETTLE = 0.6  # s of sim time after each (0.5 rad/s servos, about 5 time constants)
+SAG_SETTLE = ARM_SETTLE  # s of sim time after each: the servos' settling
 SAG_MAX_STEP = 0.3  # rad per correction: the servos saturate (9 N m) at 0.3 rad of error
 
 

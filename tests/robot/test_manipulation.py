@@ -141,6 +141,14 @@ def backend(manip_world):
   b.stop()
 
 
+def _kinematics(w: world.World, backend, env: int) -> mujoco.MjData:
+  """MuJoCo's own kinematics (CPU) of env's joint state now."""
+  d = mujoco.MjData(w.mj_model)
+  d.qpos[:] = np.asarray(backend.env_data(env).qpos)
+  mujoco.mj_kinematics(w.mj_model, d)
+  return d
+
+
 def _api(backend, env):
   est = api_lib.PrivilegedEstimates(backend, i_know_this_is_ground_truth=True)
   return api_lib.RobotAPI(backend, env, est)
@@ -199,9 +207,7 @@ def test_gripper_state_gives_the_grasp_centre_between_the_pads(backend, manip_wo
   r = api.move_end_effector(*goal)
   g = api.gripper_state()
   m = manip_world.mj_model
-  d = mujoco.MjData(m)
-  d.qpos[:] = np.asarray(backend.env_data(2).qpos)
-  mujoco.mj_kinematics(m, d)
+  d = _kinematics(manip_world, backend, 2)
   mid = np.mean([d.geom_xpos[m.geom(n).id] for n in scene.FINGER_PADS], axis=0)
   vb = m.body("vehicle").id
   ref = frames.F @ (d.xmat[vb].reshape(3, 3).T @ (mid - d.xpos[vb]))
@@ -220,9 +226,7 @@ def _crossing(w: world.World, backend, env: int, name: str) -> float:
   (+ out of the jaws, - toward the palm): the closest points of the pad capsules' mid-line and the
   object's axis, from MuJoCo's own kinematics (CPU) of the env's joint state."""
   m = w.mj_model
-  d = mujoco.MjData(m)
-  d.qpos[:] = np.asarray(backend.env_data(env).qpos)
-  mujoco.mj_kinematics(m, d)
+  d = _kinematics(w, backend, env)
   pads = [m.geom(n).id for n in scene.FINGER_PADS]
   mid = np.mean([d.geom_xpos[g] for g in pads], axis=0)
   ap = d.geom_xmat[pads[0]].reshape(3, 3)[:, 2]  # a capsule's axis: along the approach
