@@ -77,6 +77,18 @@ PIPE_SEARCH_ALTITUDE_M = 1.5
 LOW_SEARCH_ALTITUDE_M = 0.5
 SEARCH_RADIUS_M = (4.0, 7.0, 10.0)
 SEARCH_LEG_M = (1.0, 1.5, 2.0)
+# A destination on the floor not yet seen (the transfer's basket, found by its rim's shape in the
+# front depth) is sought from this height above the floor: rendered in the Shallow water without
+# the arm, the rim is found from 3-8 m away at 1.2 m up, but only to 5-6 m at the carry's 0.45 m
+# (agent_results.md sample 16), and transfer trials 3, 5 and 9 scanned it 5.1-5.9 m off unseen.
+DEST_SEARCH_ALTITUDE_M = 1.2
+# ... turning in place in steps of HOLDING_SCAN_STEP_DEG. The held target hides the middle of the
+# front view (columns 70-94 of 160, -5 to +7 deg, in a frame of transfer trial 9's scan), so with
+# the rim's own width (about 3 deg either side at 5 m) a basket within about 10 deg of the centre
+# is not found, nor one past 37 deg (the view ends at 40). 45-deg steps then miss every bearing
+# within 8 deg before a step or 8 deg after one (36 %; trial 9's basket lay 2 deg off one step and
+# 43 deg past the one before); 30-deg steps show every bearing 10-30 deg off the centre in one.
+HOLDING_SCAN_STEP_DEG = 30.0
 SCAN_CLEARANCE_M = 2.5  # distance kept from a hull while circling it (waypoint fallback)
 # Hull-following scan: a camera ~2 m from the surface and ~1 m above the top sees the sides and the
 # deck inside a 30-degree cone at a few metres' range.
@@ -439,8 +451,21 @@ def _lit(v: Any) -> str:
   return repr(v)
 
 
-def _search(w: _Writer, name: str, budget: float, altitude: float | None = None) -> None:
-  if w.call("search_for_target", name=name, timeout=budget, speed=NAV_SPEED, altitude=altitude):
+def _search(
+  w: _Writer,
+  name: str,
+  budget: float,
+  altitude: float | None = None,
+  turn_step_deg: float | None = None,
+) -> None:
+  if w.call(
+    "search_for_target",
+    name=name,
+    timeout=budget,
+    speed=NAV_SPEED,
+    altitude=altitude,
+    turn_step_deg=turn_step_deg,
+  ):
     return
   # Turn in place in 30-degree steps until the estimate says visible.
   steps = max(1, min(12, int(budget // 10)))
@@ -493,7 +518,7 @@ def _program(action: dict[str, Any], obs: dict[str, Any], sigs, cons, instructio
     if p is None:
       # Not seen yet (the trial starts facing the target, the destination elsewhere): look for
       # it, then fly there on its estimate, stopping as short and as high as below.
-      _search(w, lm, budget / 2.0)
+      _search(w, lm, budget / 2.0, DEST_SEARCH_ALTITUDE_M, HOLDING_SCAN_STEP_DEG)
       if not w.call(
         "navigate_to_target",
         name=lm,

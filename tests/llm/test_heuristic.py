@@ -121,7 +121,12 @@ def test_transport_looks_for_a_destination_not_seen_yet():
                         reference=REFERENCE)  # fmt: skip
   code = HeuristicClient().answer("coding", msgs)[len("```python\n") : -3]
   assert validate_program(code, allowed_calls=API) == [], code
-  assert "search_for_target(name='basket', timeout=120.0" in code
+  # Sought from 1.2 m above the floor (DEST_SEARCH_ALTITUDE_M), where the rim shows from 8 m, in
+  # 30-deg turns (HOLDING_SCAN_STEP_DEG: the held target hides the middle of the view).
+  assert (
+    "search_for_target(name='basket', timeout=120.0, speed=0.5, altitude=1.2, turn_step_deg=30.0)"
+    in code
+  ), code
   assert "navigate_to_target(name='basket', standoff=1.0, height=0.8" in code
   assert "timeout=120.0)" in code.split("navigate_to_target")[1]
   # Seen: straight there (a move_to), no search.

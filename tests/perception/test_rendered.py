@@ -397,16 +397,21 @@ def _shallow_perception(instruction: str) -> estimates.Perception:
   return estimates.Perception(instruction, landmarks=lms)
 
 
-@pytest.mark.parametrize(("range_m", "from_deg"), [(1.5, 0.0), (3.0, 100.0), (5.0, 250.0)])
-def test_the_basket_is_found_by_its_rim_in_shallow_water(range_m, from_deg):
+@pytest.mark.parametrize(
+  ("range_m", "from_deg", "altitude_m"),
+  [(1.5, 0.0, 0.6), (3.0, 100.0, 0.6), (5.0, 250.0, 0.6), (8.0, 130.0, 1.2), (3.0, -50.0, 1.2)],
+)
+def test_the_basket_is_found_by_its_rim_in_shallow_water(range_m, from_deg, altitude_m):
   # The rim has the sand's colour after this water and white balance (agent_results.md sample 2),
-  # so a colour mask finds nothing; its shape in the front depth does. Truth: the scene's basket
-  # landmark (its centre, 5 cm above the floor).
+  # so a colour mask finds nothing; its shape in the front depth does. From 1.2 m above the floor
+  # (the heuristic's DEST_SEARCH_ALTITUDE_M) it is found from 3 m to 8 m, the farthest a transfer
+  # trial's grasp site lies from it. Truth: the scene's basket landmark (its centre, 5 cm above
+  # the floor on the 3 m floor).
   import math
 
   b = np.asarray(rendered.world("shallow").scene.landmarks["basket"], np.float64)
   a = math.radians(from_deg)
-  v = (b[0] - range_m * math.cos(a), b[1] - range_m * math.sin(a), 2.4)
+  v = (b[0] - range_m * math.cos(a), b[1] - range_m * math.sin(a), 3.0 - altitude_m)
   f, _ = _shallow_view("transfer_red_shallow", v, from_deg)
   out = _shallow_perception("Transfer the red object to the basket").landmarks(f)["basket"]
   assert out["visible"], out
