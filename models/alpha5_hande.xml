@@ -129,7 +129,11 @@
 
                 <!-- fingers start on the top face of the body (z = 0.099); pads at 26.5..47.5 mm above it.
                      Collision pad: one capsule per finger along the APPROACH axis (z), its surface
-                     at the pad face (y = 0 when closed), spanning the pad's 21 mm length. Along z it
+                     at the pad face (y = 0 when closed), spanning the pad's 21 mm length; radius 2 mm,
+                     so its straight part is 17 mm (+-8.5 mm about the pads' middle). With 4 mm it was 13 mm,
+                     and a target closed on 5.3 mm off the middle (a perception error; -2..+6 mm over
+                     transfer_red_shallow trials 0-9) slid past the straight part's end during the
+                     carry's turns and left the fingers (trial 5, agent_results.md sample 16). Along z it
                      is straight, so a target off-centre along the approach feels a normal force
                      straight across the fingers (no wedge); across it (x) a round object and the
                      capsule cross, whose contact normal is the common perpendicular, again straight
@@ -141,14 +145,14 @@
                 <body name="hande_left_finger" pos="0 0 0.099">
                   <joint name="hande_left" class="hande_finger" axis="0 1 0"/>
                   <inertial pos="0 0.006 0.027" mass="0.038" diaginertia="7.6e-06 8.5e-06 1.8e-06"/>
-                  <geom name="finger_left_pad" class="arm_collision" fromto="0 0.004 0.0305 0 0.004 0.0435" size="0.004"/>
+                  <geom name="finger_left_pad" class="arm_collision" fromto="0 0.002 0.0285 0 0.002 0.0455" size="0.002"/>
                   <geom class="arm_visual" type="box" pos="0 0.0075 0.01625" size="0.0105 0.0035 0.01025" material="hande_metal"/>
                   <geom class="arm_visual" type="box" pos="0 0.00325 0.037" size="0.0105 0.00325 0.0105" material="hande_pad"/>
                 </body>
                 <body name="hande_right_finger" pos="0 0 0.099">
                   <joint name="hande_right" class="hande_finger" axis="0 -1 0"/>
                   <inertial pos="0 -0.006 0.027" mass="0.038" diaginertia="7.6e-06 8.5e-06 1.8e-06"/>
-                  <geom name="finger_right_pad" class="arm_collision" fromto="0 -0.004 0.0305 0 -0.004 0.0435" size="0.004"/>
+                  <geom name="finger_right_pad" class="arm_collision" fromto="0 -0.002 0.0285 0 -0.002 0.0455" size="0.002"/>
                   <geom class="arm_visual" type="box" pos="0 -0.0075 0.01625" size="0.0105 0.0035 0.01025" material="hande_metal"/>
                   <geom class="arm_visual" type="box" pos="0 -0.00325 0.037" size="0.0105 0.00325 0.0105" material="hande_pad"/>
                 </body>

@@ -73,7 +73,7 @@ SIDE_GRASP_RISE = 0.01
 TOP_PREGRASP = 0.16
 RISE_FIRST_M = 0.05  # m: a top grasp from this much below its pre-grasp depth rises there first
 # Both grasps aim the grasp centre at the pads' middle, the target's axis crossing their straight
-# part (+-6.5 mm along the approach, models/alpha5_hande.xml) with the most margin either way. Past
+# part (+-8.5 mm along the approach, models/alpha5_hande.xml) with the most margin either way. Past
 # it, on the rounded ends, the squeeze pushes the object further toward the palm until it leaves the
 # fingers. Aiming 3.5 mm past the axis did that twice: a top grasp's last vehicle correction (3-4 mm
 # off) put lying pipe0 8.6 mm toward the palm (pick_pipe0_shallow trial 0), and a side grasp's arm
@@ -89,7 +89,7 @@ FINE_TOLERANCE = 0.001  # m: a final residual above this gets a corrective step
 # is done once every joint is within ARM_TOLERANCE (0.03 rad, up to 15 mm at the pads), while the
 # joints are still closing in. A residual read then and aimed past overshot: the side grasp's one
 # correction put the red target's axis 7.6 mm toward the palm from the pads' middle (goal 3.5 mm
-# then), past their straight part (+-6.5 mm, models/alpha5_hande.xml). On the rounded ends the
+# then), past their straight part (+-6.5 mm then, models/alpha5_hande.xml). On the rounded ends the
 # squeeze pushed it further in, and it left the fingers during the 0.3 m lift
 # (transfer_red_shallow trials 0 and 2; measured in a 0.2 m/s current along the approach,
 # tests/robot/test_manipulation.py env 3).

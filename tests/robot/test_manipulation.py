@@ -47,9 +47,9 @@ TRANSFER_LIFT = 0.3  # m: the transfer task's lift (llm/heuristic.py LIFT_M)
 # Env i of the batch: (object index in OBJECTS, mean current NED m/s, lift m). The vehicle starts
 # south of every object, so it heads north to each: env 3's 0.2 m/s flows along its approach, from
 # behind. In it the red target's side grasp ended with its axis 7.6 mm toward the palm from the
-# pads' middle, past their straight part, and the squeeze pushed it out of the fingers 7.8 s into
-# the 0.3 m lift (2026-12-25, before manipulation.py's ARM_SETTLE; transfer_red_shallow trials 0
-# and 2 lost it so in the Shallow current). With it: +0.6 mm, held.
+# pads' middle, past their straight part (then +-6.5 mm), and the squeeze pushed it out of the
+# fingers 7.8 s into the 0.3 m lift (2026-12-25, before manipulation.py's ARM_SETTLE;
+# transfer_red_shallow trials 0 and 2 lost it so in the Shallow current). With it: +0.6 mm, held.
 STILL = (0.0, 0.0, 0.0)
 ENVS = ((0, STILL, LIFT), (1, STILL, LIFT), (2, STILL, LIFT), (0, (0.2, 0.0, 0.0), TRANSFER_LIFT))
 CLASSES = ("red target", "pipe0 (lying)", "pipe1 (standing)", "red target, 0.2 m/s along")
@@ -401,7 +401,7 @@ def test_held_for_20_s_of_lifted_station_keeping(grasps, env):
 @pytest.mark.parametrize("env", range(len(ENVS)), ids=CLASSES)
 def test_the_object_sits_on_the_pads_straight_part(grasps, env, manip_world):
   """After the close, the object's axis crosses the finger pads within 4 mm of their middle along
-  the approach, and stays on their straight part (the capsules' segment, +-6.5 mm, read from the
+  the approach, and stays on their straight part (the capsules' segment, +-8.5 mm, read from the
   model) through the lift and 20 s of holding. Off it, on the capsules' rounded ends, the
   contact normal tilts toward the palm and the squeeze pushes the object further in, out of the
   fingers: env 3 before manipulation.py's ARM_SETTLE (see ENVS)."""
@@ -409,7 +409,7 @@ def test_the_object_sits_on_the_pads_straight_part(grasps, env, manip_world):
   assert "error" not in r and len(r.get("crossing", [])) == 1 + int(HOLD_S / 5.0), r.get("error")
   m = manip_world.mj_model
   half = float(m.geom_size[m.geom(scene.FINGER_PADS[0]).id][1])  # the capsule's half-length
-  assert half == pytest.approx(0.0065)  # models/alpha5_hande.xml: fromto z 0.0305..0.0435
+  assert half == pytest.approx(0.0085)  # models/alpha5_hande.xml: fromto z 0.0285..0.0455
   close, *held = r["crossing"]
   assert abs(close) <= 0.004, f"{close * 1000:+.1f} mm from the pads' middle after the close"
   for c in held:
