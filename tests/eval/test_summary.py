@@ -95,6 +95,21 @@ def test_plot_is_a_png(tmp_path):
   assert plot.plot_sr_per_task(summary.summarize_run([]), tmp_path / "none.png") is None
 
 
+def test_plot_all_succeeded(tmp_path):
+  # 6/6 on a task: its Wilson upper bound must be exactly 100%, or matplotlib rejects the negative
+  # whisker ("'xerr' must not contain negative values", which stopped a GPU run's merge).
+  recs = _records(n=6)
+  for r in recs:
+    r.update(success=True, duration_s=r["duration_s"] or 50.0, failure_reason=None)
+    if "stage_success" in r:
+      r["stage_success"] = True
+    if "spl" in r:
+      r["spl"] = r["spl"] or 0.5
+  s = summary.summarize_run(recs)
+  assert all(b["sr"] == 1.0 and b["sr_ci"][1] == 1.0 for b in s["summary"]["tasks"].values())
+  assert plot.plot_sr_per_task(s, tmp_path / "sr.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_compare_table_iii_from_folders(tmp_path):
   a, b = tmp_path / "a", tmp_path / "b"
   ra, rb = _records(1), _records(2)

@@ -46,6 +46,13 @@ def test_wilson_against_scipy():
 def test_wilson_edges_and_errors():
   assert mt.wilson_interval(0, 10)[0] == 0.0
   assert mt.wilson_interval(10, 10)[1] == 1.0
+  # The interval holds p = k / n, and its bound at p = 0 or 1 is exact, for every n (rounding once
+  # left 6/6's upper bound at 1 - 1.1e-16, and the plot's whiskers negative).
+  for n in range(1, 201):
+    for k in range(n + 1):
+      a, b = mt.wilson_interval(k, n)
+      assert 0.0 <= a <= k / n <= b <= 1.0, (k, n, a, b)
+    assert mt.wilson_interval(0, n)[0] == 0.0 and mt.wilson_interval(n, n)[1] == 1.0
   for k, n in [(0, 0), (1, -1), (-1, 10), (11, 10), (2.5, 10)]:
     with pytest.raises(ValueError):
       mt.wilson_interval(k, n)
