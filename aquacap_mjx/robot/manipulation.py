@@ -81,6 +81,14 @@ RISE_FIRST_M = 0.05  # m: a top grasp from this much below its pre-grasp depth r
 # (transfer_red_shallow trials 0 and 2; tests/robot/test_manipulation.py env 3). The 3.5 mm was
 # set against an outward creep that came from MJX's capsule-cylinder contact, which sim/collide.py
 # replaces.
+# An align that starts with the target not visible holds station and looks again every
+# REACQUIRE_STEP_S for up to ALIGN_REACQUIRE_S (sim time) before it fails. At 1.4-1.6 m the wrist
+# camera's fit is at its depth-noise limit and comes and goes from one 0.1 s frame to the next, with
+# nothing in the front view to fall back on: transfer_red_shallow trial 19 (GPU, 2026-12-25) had it
+# fitted at t = 0, rejected as too noisy 0.1 s later when align_with_target began, and the failed
+# align cost a replan (the replan's locate_target found it in 0.1 s).
+ALIGN_REACQUIRE_S = 1.0
+REACQUIRE_STEP_S = 0.1
 WAYPOINT_STEP = 0.02  # m between IK waypoints on a straight end-effector path
 ALIGN_TOLERANCE = 0.01  # m: grasp centre within this of the goal counts as aligned
 FINE_TOLERANCE = 0.001  # m: a final residual above this gets a corrective step
@@ -566,7 +574,9 @@ class ManipulationAPI:
     the wrist camera sees it, moves over where it is now, then the vehicle descends at 5 cm/s and
     makes the last correction; a vehicle lower than that point rises to its depth first, so the
     arm does not hang into the floor).
-    Uses the estimate source only (perception; ground truth only with the privileged source).
+    Uses the estimate source only (perception; ground truth only with the privileged source); a
+    target not visible at the start is looked for, holding station, for up to 1 s before it fails
+    ("target not visible").
     The grasp centre (the pads' middle) ends on the target's centre, from the side 1 cm above it.
     ok when it ends within 1 cm of that goal. Result errors: grasp_center_m; data: mode ("side" |
     "top"), target_position (NED m), estimate_age_s (sim seconds since the estimate the goal
@@ -580,8 +590,15 @@ class ManipulationAPI:
     end = t0 + self._timeout(timeout)
     est = self._estimate(name)
     base = self._data_base()
+    look_end = min(end, t0 + ALIGN_REACQUIRE_S)
+    while (not est.visible or est.position is None) and self._now() + 1e-6 < look_end:
+      self._run("align_with_target/look", {}, {}, st.WAIT, REACQUIRE_STEP_S)
+      est = self._estimate(name)
     if not est.visible or est.position is None:
-      return _result(False, "target not visible", {}, 0.0, {**base, "gripper": self._gripper()})
+      return _result(
+        False, "target not visible", {}, self._now() - t0, {**base, "gripper": self._gripper()}
+      )
+    t_est = self._now()
     p = np.asarray(est.position, np.float64)
     axis = np.array([0.0, 0.0, 1.0]) if est.axis is None else np.asarray(est.axis, np.float64)
     axis = axis / max(np.linalg.norm(axis), 1e-9)
@@ -686,7 +703,7 @@ class ManipulationAPI:
     # hides the target from the front camera, so what remains is a coarse front position, biased
     # by the fingers around the target (6 cm in pick_red_shallow 0): it keeps the last fit. A
     # source that never fits (the VLM-only ablation: no axis) is followed as it is.
-    last = {"p": p, "fit": est.axis is not None, "t": t0}
+    last = {"p": p, "fit": est.axis is not None, "t": t_est}
 
     def target_now() -> np.ndarray:
       e = self._estimate(name)

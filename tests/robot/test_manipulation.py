@@ -414,3 +414,46 @@ def test_the_object_sits_on_the_pads_straight_part(grasps, env, manip_world):
   assert abs(close) <= 0.004, f"{close * 1000:+.1f} mm from the pads' middle after the close"
   for c in held:
     assert abs(c) < half, f"{c * 1000:+.1f} mm: off the pads' straight part"
+
+
+class _HiddenUntil:
+  """The privileged estimates, not visible before sim time `until`: a wrist fit that comes and
+  goes between frames (manipulation.py ALIGN_REACQUIRE_S)."""
+
+  name = "privileged"
+
+  def __init__(self, backend, until):
+    self._b, self.until = backend, until
+    self._p = api_lib.PrivilegedEstimates(backend, i_know_this_is_ground_truth=True)
+
+  def estimate(self, env, target):
+    if self._b.sim_time(env) < self.until:
+      return api_lib.TargetEstimate(False, None, None, 0.0, self.name)
+    return self._p.estimate(env, target)
+
+
+def test_align_looks_again_for_a_target_not_visible_at_its_start(backend):
+  """Last in the file: it moves env 1's arm (after its grasp tests, where those run)."""
+  env, name = 1, OBJECTS[ENVS[1][0]][0]
+  # Never visible: it holds station for ALIGN_REACQUIRE_S (1 s), then fails without moving.
+  api = api_lib.RobotAPI(backend, env, _HiddenUntil(backend, math.inf))
+  q0 = np.asarray(backend.state(env)["arm_q"]).copy()
+  r = api.align_with_target(name)
+  assert not r.ok and r.reason == "target not visible", r
+  assert r.elapsed_s == pytest.approx(1.0, abs=0.11)
+  assert {c["primitive"] for c in api.calls} == {"align_with_target/look"}
+  np.testing.assert_allclose(np.asarray(backend.state(env)["arm_q"]), q0, atol=0.02)
+  # Visible from 0.25 s on: it looks until then, then the align goes on (a 2 s timeout stops it in
+  # its moves, whatever they are).
+  t0 = backend.sim_time(env)
+  api = api_lib.RobotAPI(backend, env, _HiddenUntil(backend, t0 + 0.25))
+  r = api.align_with_target(name, timeout=2.0)
+  names = [c["primitive"] for c in api.calls]
+  assert r.reason != "target not visible", r
+  looks = names.count("align_with_target/look")
+  assert looks >= 2 and names[:looks] == ["align_with_target/look"] * looks, names
+  assert len(names) > looks, names
+  # It stopped at the first look that ended with the target visible (a look lasts the backend's
+  # tick or more, 0.1 s at least).
+  looked = [c["result"]["elapsed_s"] for c in api.calls[:looks]]
+  assert sum(looked[:-1]) < 0.25 <= sum(looked) + 1e-6, looked
