@@ -5,8 +5,9 @@ MJX's collision table for (capsule, cylinder) pairs. Does not own which pairs a 
 (scene.py) or any other collision function.
 
 Why: MJX 3.x finds capsule-cylinder contacts by 10 steps of gradient descent on the two SDFs
-(mujoco/mjx/_src/collision_sdf.py, "TODO: improve robustness"). On a finger pad (a 4 mm capsule
-along the approach axis) pressed on the 40 mm target it returned the two contact points 2.5-3.4 mm
+(mujoco/mjx/_src/collision_sdf.py, "TODO: improve robustness"). On a finger pad (then a 4 mm
+radius capsule, 2 mm since 2026-12-25, along the approach axis) pressed on the 40 mm target it
+returned the two contact points 2.5-3.4 mm
 off the true contact line, normals tilted 3-4.5 deg along the approach axis and depths 0.04-0.27 mm
 where MuJoCo C gives one contact at 0.30 mm with the normal square to the approach (measured, see
 tests/sim/test_collide.py). Under a 65 N squeeze that tilt is a 3-5 N push along the approach axis,
