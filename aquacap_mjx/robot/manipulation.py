@@ -90,6 +90,10 @@ RISE_FIRST_M = 0.05  # m: a top grasp from this much below its pre-grasp depth r
 ALIGN_REACQUIRE_S = 1.0
 REACQUIRE_STEP_S = 0.1
 WAYPOINT_STEP = 0.02  # m between IK waypoints on a straight end-effector path
+# Waypoints one straight line may take. A goal that keeps moving (an estimate jumping between two
+# fits 14 cm apart, a toppled target) can use them all without arriving; the line then ends and
+# says how far from the goal (before: "ended nan mm from the goal", transfer_red_shallow trial 18).
+LINE_MAX_WAYPOINTS = 200
 ALIGN_TOLERANCE = 0.01  # m: grasp centre within this of the goal counts as aligned
 FINE_TOLERANCE = 0.001  # m: a final residual above this gets a corrective step
 # The end of a straight arm line (the side grasp's move in, move_end_effector) waits ARM_SETTLE s
@@ -308,7 +312,7 @@ class ManipulationAPI:
     (_fine), else it ends once the last waypoint's joints are within ARM_TOLERANCE. Returns (Result
     of the last arm command or a refusal, final error m)."""
     last = None
-    for _ in range(200):
+    for _ in range(LINE_MAX_WAYPOINTS):
       d = self._data()
       here, _ = self._grasp_center(d)
       goal = np.asarray(goal_fn(), np.float64)
@@ -351,7 +355,8 @@ class ManipulationAPI:
       if final:
         here, _ = self._grasp_center()
         return last, float(np.linalg.norm(np.asarray(goal_fn(), np.float64) - here))
-    return last, float("nan")
+    here, _ = self._grasp_center()
+    return last, float(np.linalg.norm(np.asarray(goal_fn(), np.float64) - here))
 
   def _fine(self, name, args, goal_fn, cmd, wrist_roll, timeout_end, last):
     """The end of a straight line: lets the arm settle on the last waypoint `cmd` (body FRD), then

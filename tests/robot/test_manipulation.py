@@ -457,3 +457,25 @@ def test_align_looks_again_for_a_target_not_visible_at_its_start(backend):
   # tick or more, 0.1 s at least).
   looked = [c["result"]["elapsed_s"] for c in api.calls[:looks]]
   assert sum(looked[:-1]) < 0.25 <= sum(looked) + 1e-6, looked
+
+
+def test_a_line_that_never_arrives_ends_with_its_distance(backend, monkeypatch):
+  """A straight arm line whose goal jumps between two points 14 cm apart at every reading (a
+  toppled target's two fits) uses up its waypoints and ends saying how far it is from the goal,
+  measured from the grasp centre's state after it (it said nan before)."""
+  from aquacap_mjx.robot import manipulation
+
+  monkeypatch.setattr(manipulation, "LINE_MAX_WAYPOINTS", 4)
+  api = _api(backend, 1)
+  goals = [np.array([0.55, -0.07, 0.15]), np.array([0.55, 0.07, 0.15])]
+  n = [0]
+
+  def goal():
+    n[0] += 1
+    return goals[n[0] % 2]
+
+  r, dist = api._line("test_line", goal, None, backend.sim_time(1) + 20.0, fine=False)
+  assert r is not None and math.isfinite(dist), (r, dist)
+  here = np.asarray(api.gripper_state()["grasp_center_frd"])
+  assert dist == pytest.approx(float(np.linalg.norm(goals[n[0] % 2] - here)), abs=0.002)
+  assert n[0] >= 5  # four waypoints and the final reading
