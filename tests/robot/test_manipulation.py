@@ -440,7 +440,8 @@ def test_align_looks_again_for_a_target_not_visible_at_its_start(backend):
   q0 = np.asarray(backend.state(env)["arm_q"]).copy()
   r = api.align_with_target(name)
   assert not r.ok and r.reason == "target not visible", r
-  assert r.elapsed_s == pytest.approx(1.0, abs=0.11)
+  # Looks last a backend tick or more, so the last one may end up to a tick past 1 s.
+  assert 1.0 - 1e-6 <= r.elapsed_s <= 1.0 + 0.25, r
   assert {c["primitive"] for c in api.calls} == {"align_with_target/look"}
   np.testing.assert_allclose(np.asarray(backend.state(env)["arm_q"]), q0, atol=0.02)
   # Visible from 0.25 s on: it looks until then, then the align goes on (a 2 s timeout stops it in
@@ -460,14 +461,20 @@ def test_align_looks_again_for_a_target_not_visible_at_its_start(backend):
 
 
 def test_a_line_that_never_arrives_ends_with_its_distance(backend, monkeypatch):
-  """A straight arm line whose goal jumps between two points 14 cm apart at every reading (a
-  toppled target's two fits) uses up its waypoints and ends saying how far it is from the goal,
+  """A straight arm line whose goal jumps between two points 10 cm apart at every reading (as
+  between a toppled target's two fits) uses up its waypoints and ends saying how far it is from the goal,
   measured from the grasp centre's state after it (it said nan before)."""
   from aquacap_mjx.robot import manipulation
 
   monkeypatch.setattr(manipulation, "LINE_MAX_WAYPOINTS", 4)
   api = _api(backend, 1)
-  goals = [np.array([0.55, -0.07, 0.15]), np.array([0.55, 0.07, 0.15])]
+  # From a known arm pose between the two goals (the tests before may leave the arm anywhere, on
+  # another elbow branch, where the line would be refused at once).
+  home = scene.ARM_HOME
+  r = api.move_arm(home["alpha_e"], home["alpha_d"], home["alpha_c"], home["alpha_b"], timeout=30.0)
+  assert r.ok, r
+  c = np.asarray(api.gripper_state()["grasp_center_frd"])  # (0.604, 0, 0.076) at home
+  goals = [c + [-0.02, -0.05, 0.0], c + [-0.02, 0.05, 0.0]]
   n = [0]
 
   def goal():
