@@ -353,8 +353,8 @@ class ManipulationAPI:
       if final and fine:
         return self._fine(name, args, goal_fn, wp, wrist_roll, timeout_end, last)
       if final:
-        here, _ = self._grasp_center()
-        return last, float(np.linalg.norm(np.asarray(goal_fn(), np.float64) - here))
+        break
+    # At the last waypoint, or out of waypoints (LINE_MAX_WAYPOINTS): how far from the goal now.
     here, _ = self._grasp_center()
     return last, float(np.linalg.norm(np.asarray(goal_fn(), np.float64) - here))
 
@@ -596,13 +596,13 @@ class ManipulationAPI:
     est = self._estimate(name)
     base = self._data_base()
     look_end = min(end, t0 + ALIGN_REACQUIRE_S)
-    while (not est.visible or est.position is None) and self._now() + 1e-6 < look_end:
+    while not (est.visible and est.position is not None):
+      if self._now() + 1e-6 >= look_end:
+        return _result(
+          False, "target not visible", {}, self._now() - t0, {**base, "gripper": self._gripper()}
+        )
       self._run("align_with_target/look", {}, {}, st.WAIT, REACQUIRE_STEP_S)
       est = self._estimate(name)
-    if not est.visible or est.position is None:
-      return _result(
-        False, "target not visible", {}, self._now() - t0, {**base, "gripper": self._gripper()}
-      )
     t_est = self._now()
     p = np.asarray(est.position, np.float64)
     axis = np.array([0.0, 0.0, 1.0]) if est.axis is None else np.asarray(est.axis, np.float64)

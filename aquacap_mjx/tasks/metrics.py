@@ -63,10 +63,6 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
   # The interval always holds p, and at p = 0 or 1 its bound is 0 or 1 exactly; rounding can leave a
   # bound an ulp on the wrong side of either (6/6 gave an upper bound 1.1e-16 below 1, and the plot's
   # whiskers, sr - lo and hi - sr, went negative), so clamp to [0, p] and [p, 1].
-  if successes == 0:
-    return 0.0, min(1.0, centre + half)
-  if successes == n:
-    return max(0.0, centre - half), 1.0
   return min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half))
 
 

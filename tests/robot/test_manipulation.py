@@ -462,8 +462,8 @@ def test_align_looks_again_for_a_target_not_visible_at_its_start(backend):
 
 def test_a_line_that_never_arrives_ends_with_its_distance(backend, monkeypatch):
   """A straight arm line whose goal jumps between two points 10 cm apart at every reading (as
-  between a toppled target's two fits) uses up its waypoints and ends saying how far it is from the goal,
-  measured from the grasp centre's state after it (it said nan before)."""
+  between a toppled target's two fits) uses up its waypoints and ends saying how far it is from
+  the goal, measured from the grasp centre's state after it (it said nan before)."""
   from aquacap_mjx.robot import manipulation
 
   monkeypatch.setattr(manipulation, "LINE_MAX_WAYPOINTS", 4)
