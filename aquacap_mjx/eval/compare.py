@@ -136,7 +136,7 @@ def merge(dirs: list[Path], out: Path) -> dict[str, Any]:
   recs = [records[k] for k in present]
   scenes = {r["task"]: r.get("scene", "-") for r in recs}
   s = summary_lib.write(out, recs, run, order, scenes)
-  plot_lib.plot_sr_per_task(s, out / plot_lib.PLOT_PNG)
+  plot_lib.write_plot(s, out / plot_lib.PLOT_PNG)
   return s
 
 

@@ -5,6 +5,7 @@ Owns the figure only; the numbers come from a summarize_run object (summary.py /
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -58,10 +59,23 @@ def plot_sr_per_task(s: Mapping[str, Any], path: Path | str) -> Path | None:
     fontsize=8,
   )
   ax.grid(axis="x", alpha=0.3)
-  fig.tight_layout()
   path = Path(path)
   tmp = path.with_name(f".{path.name}.tmp.png")
-  fig.savefig(tmp)
-  plt.close(fig)
+  try:
+    fig.tight_layout()
+    fig.savefig(tmp)
+  finally:
+    plt.close(fig)
   tmp.replace(path)
   return path
+
+
+def write_plot(s: Mapping[str, Any], path: Path | str) -> Path | None:
+  """plot_sr_per_task for the commands (`eval`, `compare --merge`): the plot is drawn after the
+  trials and the summary are on disk, so a fault in it (matplotlib refusing the data, a full disk)
+  is reported on stderr and the command goes on to print its summary; returns None then."""
+  try:
+    return plot_sr_per_task(s, path)
+  except Exception as e:  # noqa: BLE001 (any fault of the figure: the data is already on disk)
+    print(f"warning: {path}: plot not written ({type(e).__name__}: {e})", file=sys.stderr)
+    return None

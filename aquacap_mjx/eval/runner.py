@@ -762,7 +762,7 @@ def run_eval(
     )
     records = [st.done[k] for k in order if k in st.done]
     summ = summary_lib.write(out_dir, records, st.run, order, scenes)
-    plot_lib.plot_sr_per_task(summ, out_dir / plot_lib.PLOT_PNG)
+    plot_lib.write_plot(summ, out_dir / plot_lib.PLOT_PNG)
     st.close()
   return EvalResult(
     out_dir, len(order), ran - len(runner_errors), complete, summ, wall, timing, runner_errors

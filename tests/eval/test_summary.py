@@ -151,3 +151,27 @@ def test_merge_parts_of_a_split_run(tmp_path):
   )
   with pytest.raises(store.StoreError, match="not 0..1"):
     compare.merge([dirs[0], dirs[0]], tmp_path / "bad")
+
+
+def test_a_failing_plot_does_not_stop_a_merge(tmp_path, monkeypatch, capsys):
+  # The figure is drawn after the trials and the summary are written: a fault in it (here
+  # matplotlib refusing the data) is a warning, and the merge returns its summary for printing.
+  recs = _records(4, n=3)
+  tasks = list(FAM)
+  base = {"suite": "t", "method": "m", "backend": "heuristic", "tasks": tasks}
+  base["trials_per_task"] = {t: 3 for t in tasks}
+  d = tmp_path / "p0"
+  with store.RunStore(d).open(dict(base, part=[0, 1]), {}) as s:
+    for r in recs:
+      s.append(r)
+
+  def refuse(*_a, **_k):
+    raise ValueError("'xerr' must not contain negative values")
+
+  monkeypatch.setattr(plot, "plot_sr_per_task", refuse)
+  s = compare.merge([d], tmp_path / "all")
+  assert s["finished_trials"] == len(recs)
+  assert (tmp_path / "all" / "summary.md").exists() and (tmp_path / "all" / "trials.jsonl").exists()
+  assert not (tmp_path / "all" / plot.PLOT_PNG).exists()
+  err = capsys.readouterr().err
+  assert "plot not written" in err and "xerr" in err
