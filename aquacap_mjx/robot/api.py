@@ -267,6 +267,14 @@ CUE_MIN_ALTITUDE_M = 0.35
 # at the 0.8 m standoff 0.47 m above the floor, 29 deg down, where the next observation read
 # too_few_points and the search that followed never saw it again).
 APPROACH_VIEW_DEG = 26.0
+# ... measured to the target's foot: a target whose estimated centre is within APPROACH_FOOT_M of
+# the floor (vehicle.altitude_m) stands on it, and the wrist camera fits its geometry only with
+# half its length or more in view (perception.toml min_extent_frac). Measured to the centre, a
+# standing 15 cm cylinder (transfer_red_shallow trials 11, 13 and 18, CPU) ended the 0.8 m
+# standoff 0.46-0.47 m above the floor, its foot 29 deg down: the fit was rejected
+# (extent_too_small) and the coarse estimate left was its top, 7.5 cm high, so the gripper closed
+# above it.
+APPROACH_FOOT_M = 0.3
 # search_for_target with the arm out of its stowed pose (scene.ARM_STOW; e.g. after a grasp that
 # closed on nothing, the jaws beside the target): back off first, since a turn in place sweeps the
 # arm 0.5-0.6 m ahead of the hull through whatever is there (a standing target, 15-25 cm tall, was
@@ -545,8 +553,9 @@ class RobotAPI(ManipulationAPI):
   ) -> Result:
     """Moves to `standoff` metres from the target (horizontally) at the vehicle's depth, facing
     it; lower where that depth would show the target more than 26 deg below the horizontal (the
-    front camera sees down to about 28 deg), but not below 0.35 m above the floor
-    (vehicle.altitude_m; without it, at the vehicle's depth). Fails if not visible."""
+    front camera sees down to about 28 deg), measured to its foot when it stands on the floor
+    (its centre within 0.3 m of it), but not below 0.35 m above the floor (vehicle.altitude_m;
+    without it, at the vehicle's depth and measured to its centre). Fails if not visible."""
     _finite("approach_target", standoff, timeout)
     if not 0.2 <= standoff <= 5.0:
       raise RobotAPIError("standoff must be within 0.2..5 m")
@@ -559,7 +568,11 @@ class RobotAPI(ManipulationAPI):
     heading = math.atan2(d[1], d[0]) if dist > 1e-6 else self._yaw()
     goal = p[:2] - standoff * np.array([math.cos(heading), math.sin(heading)])
     z = float(v[2])
-    drop = float(p[2]) - z - standoff * math.tan(math.radians(APPROACH_VIEW_DEG))
+    low = float(p[2])  # the target's lowest point: its foot on the floor, if it stands on it
+    alt = self._obs_field("vehicle", "altitude_m")
+    if alt is not None and 0.0 <= z + float(alt) - low <= APPROACH_FOOT_M:
+      low = z + float(alt)
+    drop = low - z - standoff * math.tan(math.radians(APPROACH_VIEW_DEG))
     room = self._room_to_descend()
     if drop > 0 and room is not None:
       z = _inside_depth(self.limits, z + min(drop, room))

@@ -593,16 +593,33 @@ def test_search_with_the_arm_out_backs_off_and_stows_it_before_turning():
 def test_approach_goes_lower_to_keep_a_floor_target_in_view():
   # The pipe on the floor (centre 2.98 m deep) identified from 1.2 m, the camera 0.6 m above the
   # floor: the 0.8 m standoff at that depth would show it 36 deg down, below the view. The approach
-  # ends 0.8 m short of it with the target at APPROACH_VIEW_DEG below the horizontal.
+  # ends 0.8 m short of it with the target's foot (the floor under it) at APPROACH_VIEW_DEG below
+  # the horizontal.
   tgt = [1.2, 0.0, 2.98]
   b = KinematicBackend([0.0, 0.0, 2.4], yaw_deg=0.0)
   src = FloorTargetSource(b, tgt, floor=3.0, see_m=5.0)
   r = api_lib.RobotAPI(b, 0, src).approach_target("target", standoff=0.8)
   assert r.ok, r
   assert b.pos[:2] == pytest.approx([0.4, 0.0], abs=1e-6)
-  down = math.degrees(math.atan2(tgt[2] - b.pos[2], 0.8))
+  down = math.degrees(math.atan2(3.0 - b.pos[2], 0.8))
   assert down == pytest.approx(api_lib.APPROACH_VIEW_DEG, abs=1e-3)
   assert src.estimate(0, "target").visible
+  # A standing 15 cm cylinder (centre 7.5 cm above the floor), the camera 0.46 m above the floor
+  # (transfer_red_shallow trial 11): its centre would be 26.2 deg down at the standoff, its foot
+  # 29.9 deg. The approach goes down until the foot is at APPROACH_VIEW_DEG (0.39 m up).
+  b = KinematicBackend([0.0, 0.0, 2.54], yaw_deg=0.0)
+  src = FloorTargetSource(b, [1.3, 0.0, 2.925], floor=3.0, see_m=5.0)
+  assert api_lib.RobotAPI(b, 0, src).approach_target("target", standoff=0.8).ok
+  want = 3.0 - 0.8 * math.tan(math.radians(api_lib.APPROACH_VIEW_DEG))
+  assert b.pos[2] == pytest.approx(want, abs=1e-6)
+  # Its centre more than APPROACH_FOOT_M above the floor, a target does not stand on it: the angle
+  # is measured to its centre (0.4 m above the floor, 0.6 m below the camera: at the 1.2 m standoff
+  # it would be 26.6 deg down, so the approach goes down 1.5 cm, not the foot rule's 41 cm).
+  b = KinematicBackend([0.0, 0.0, 2.0], yaw_deg=0.0)
+  src = FloorTargetSource(b, [2.4, 0.0, 2.6], floor=3.0, see_m=5.0)
+  assert api_lib.RobotAPI(b, 0, src).approach_target("target", standoff=1.2).ok
+  down = math.degrees(math.atan2(2.6 - b.pos[2], 1.2))
+  assert down == pytest.approx(api_lib.APPROACH_VIEW_DEG, abs=1e-3)
   # No lower than CUE_MIN_ALTITUDE_M above the floor: from 0.45 m up, 0.1 m of descent is left.
   b = KinematicBackend([0.0, 0.0, 2.55], yaw_deg=0.0)
   src = FloorTargetSource(b, [1.0, 0.0, 2.98], floor=3.0, see_m=5.0)
