@@ -931,6 +931,9 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
     # from above, forward for a standing one taken from the side; escalate from what was tried.
     axis = t_after.get("axis") or (before.get("target") or {}).get("axis")
     key = "grasp_target.forward_m" if _standing(axis) else "grasp_target.lower_m"
+    # Without an axis (the gripper hides the target) the key is lower_m, but the program moves the
+    # grasp centre along the fingers' approach (_grasp), which is forward in a side grasp.
+    way = ("forward" if _standing(axis) else "down") if axis else "along the fingers' approach"
     prev = float(cons.get(key, 0.0) or 0.0)
     slipped = name == "lift_target"
     corr = {key: round(min(prev + 0.015, 0.06), 3)}
@@ -940,7 +943,7 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
       "slipped" if slipped else "closed_on_nothing",
       "the gripper closed without holding the target"
       + (" (it slipped while lifting)" if slipped else "")
-      + f"; the grasp centre must go {'forward' if 'forward' in key else 'down'} "
+      + f"; the grasp centre must go {way} "
       f"{corr[key]:.3f} m past the estimate",
       "replan",
       "re-align the gripper and grasp deeper into the target",

@@ -164,15 +164,16 @@ def test_constraints_change_the_program():
   assert "p[2] + 0.0300" in world and "frame='world'" in world and "gripper_state" not in world
 
 
-def _diagnosis(action_name, obs_after, constraints, status="ok", reason=None, program=None):
+def _diagnosis(action_name, obs_after, constraints, status="ok", reason=None, program=None,
+               obs_before=None):  # fmt: skip
   action = {"name": action_name, "goal": "g", "time_budget_s": 30.0}
   ver = {"passed": False, "checks": [{"name": "post: gripper.holding is_true", "passed": False,
                                       "evidence": "gripper.holding = False (want true)"}]}  # fmt: skip
   result = {"status": status, "ok": False}
   if reason is not None:
     result["last_result"] = {"ok": False, "reason": reason}
-  msgs = prompts.diagnosis(action, program or "r = close_gripper()\n", result, ver, _obs(),
-                           obs_after, constraints, [])  # fmt: skip
+  msgs = prompts.diagnosis(action, program or "r = close_gripper()\n", result, ver,
+                           obs_before or _obs(), obs_after, constraints, [])  # fmt: skip
   return json.loads(HeuristicClient().answer("diagnosis", msgs))
 
 
@@ -205,6 +206,21 @@ def test_an_unseen_target_after_a_grasp_or_a_lift_is_not_a_lost_target():
   assert slip["correction"]["constraints"] == {"grasp_target.lower_m": 0.03}
   # Any other action that ends with the target out of view has lost it.
   assert _diagnosis("approach_target", _obs(visible=False), {})["cause"] == "target_lost"
+
+
+def test_a_grasp_on_nothing_says_which_way_its_correction_moves():
+  """The words follow the program: down for a lying target, forward for a standing one, and along
+  the fingers' approach where no estimate had an axis (the program moves the grasp centre along
+  it, which is forward in a side grasp: it used to say "down" there)."""
+  lying = _diagnosis("grasp_target", _obs(axis=(1.0, 0.0, 0.0)), {})
+  standing = _diagnosis("grasp_target", _obs(axis=(0.0, 0.0, 1.0)), {})
+  unseen = _obs()
+  unseen["target"]["axis"] = None
+  blind = _diagnosis("grasp_target", _obs(visible=False), {}, obs_before=unseen)
+  assert "must go down 0.015 m" in lying["diagnosis"]
+  assert "must go forward 0.015 m" in standing["diagnosis"]
+  assert "must go along the fingers' approach 0.015 m" in blind["diagnosis"]
+  assert blind["correction"]["constraints"] == {"grasp_target.lower_m": 0.015}
 
 
 def test_a_rise_that_loses_the_target_is_taken_back():
