@@ -925,25 +925,35 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
       "stabilise in front of the target, then re-align before grasping",
       {"grasp_target.realign": True},
     )
-  if name == "grasp_target" or (name == "lift_target" and not g_after.get("holding")):
-    # Closed on nothing (or slipped): the grasp centre was not inside the target. The estimate of
-    # a partly seen cylinder sits on its visible side, so go deeper: down for a lying target taken
-    # from above, forward for a standing one taken from the side; escalate from what was tried.
+  if name == "lift_target" and not g_after.get("holding"):
+    # Slipped: the target was between the pads when they closed (the grasp held it), so the
+    # grasp's depth was not the cause, and going deeper would put the target past the pads'
+    # straight part toward the palm (sample 15 of agent_results.md: a contact 7.6 mm toward the
+    # palm slid out in the carry). Grasp again where the alignment puts it; keep what was tried.
+    return out(
+      "slipped",
+      "the gripper held the target, then it slipped while lifting; the grasp depth was not the "
+      "cause (the target was between the pads)",
+      "replan",
+      "re-align the gripper and grasp again at the pads' middle, no deeper",
+      {"grasp_target.realign": True} if cons.get("grasp_target.realign") else {},
+    )
+  if name == "grasp_target":
+    # Closed on nothing: the grasp centre was not inside the target. The estimate of a partly
+    # seen cylinder sits on its visible side, so go deeper: down for a lying target taken from
+    # above, forward for a standing one taken from the side; escalate from what was tried.
     axis = t_after.get("axis") or (before.get("target") or {}).get("axis")
     key = "grasp_target.forward_m" if _standing(axis) else "grasp_target.lower_m"
     # Without an axis (the gripper hides the target) the key is lower_m, but the program moves the
     # grasp centre along the fingers' approach (_grasp), which is forward in a side grasp.
     way = ("forward" if _standing(axis) else "down") if axis else "along the fingers' approach"
     prev = float(cons.get(key, 0.0) or 0.0)
-    slipped = name == "lift_target"
     corr = {key: round(min(prev + 0.015, 0.06), 3)}
     if cons.get("grasp_target.realign"):
       corr["grasp_target.realign"] = True
     return out(
-      "slipped" if slipped else "closed_on_nothing",
-      "the gripper closed without holding the target"
-      + (" (it slipped while lifting)" if slipped else "")
-      + f"; the grasp centre must go {way} "
+      "closed_on_nothing",
+      f"the gripper closed without holding the target; the grasp centre must go {way} "
       f"{corr[key]:.3f} m past the estimate",
       "replan",
       "re-align the gripper and grasp deeper into the target",

@@ -200,10 +200,15 @@ def test_an_unseen_target_after_a_grasp_or_a_lift_is_not_a_lost_target():
   assert nothing["cause"] == "closed_on_nothing"
   # (the axis of the estimate before the grasp: a lying target, corrected downwards)
   assert nothing["correction"]["constraints"] == {"grasp_target.lower_m": 0.015}
+  # A slip: the target was between the pads, so no deeper grasp (it would put the target past
+  # the pads' straight part); a re-align asked for before is kept.
   slip = _diagnosis("lift_target", _obs(visible=False, holding=False),
                     {"grasp_target.lower_m": 0.015})  # fmt: skip
   assert slip["cause"] == "slipped" and slip["repair"] == "replan"
-  assert slip["correction"]["constraints"] == {"grasp_target.lower_m": 0.03}
+  assert slip["correction"]["constraints"] == {}
+  slip = _diagnosis("lift_target", _obs(visible=False, holding=False),
+                    {"grasp_target.realign": True})  # fmt: skip
+  assert slip["correction"]["constraints"] == {"grasp_target.realign": True}
   # Any other action that ends with the target out of view has lost it.
   assert _diagnosis("approach_target", _obs(visible=False), {})["cause"] == "target_lost"
 
