@@ -43,6 +43,10 @@ _SIG = re.compile(r"^### ([a-z_][a-z0-9_]*)\((.*)\)(?: -> .*)?$", re.M)
 
 # Generic defaults the heuristic starts from (ours; no task data): standoffs in m, speeds in m/s.
 APPROACH_STANDOFF_M = 0.8
+# A grasp that closed on nothing: align this much deeper along the fingers' approach per miss, up
+# to the max (the pads' straight part is +-8.5 mm long; the target's radius is 2-5 cm).
+GRASP_DEEPER_STEP_M = 0.015
+GRASP_DEEPER_MAX_M = 0.06
 # Range (3-D, camera to target) that counts as "at arm's reach" for starting an alignment: the
 # approach keeps the vehicle's depth, so a floor target about 1 m below adds to the standoff.
 APPROACH_RANGE_M = 1.8
@@ -940,15 +944,15 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
     )
   if name == "grasp_target":
     # Closed on nothing: the grasp centre was not inside the target. The estimate of a partly
-    # seen cylinder sits on its visible side, so go deeper: down for a lying target taken from
-    # above, forward for a standing one taken from the side; escalate from what was tried.
+    # seen cylinder sits on its visible side, so go deeper along the fingers' approach: down for
+    # a lying target taken from above, forward for a standing one taken from the side; escalate
+    # from what was tried. The alignment takes the depth (align_with_target's `depth`: the
+    # vehicle's pose moves, where an arm move after it fails at the edge of the arm's reach).
     axis = t_after.get("axis") or (before.get("target") or {}).get("axis")
-    key = "grasp_target.forward_m" if _standing(axis) else "grasp_target.lower_m"
-    # Without an axis (the gripper hides the target) the key is lower_m, but the program moves the
-    # grasp centre along the fingers' approach (_grasp), which is forward in a side grasp.
     way = ("forward" if _standing(axis) else "down") if axis else "along the fingers' approach"
+    key = "align_gripper.depth"
     prev = float(cons.get(key, 0.0) or 0.0)
-    corr = {key: round(min(prev + 0.015, 0.06), 3)}
+    corr: dict[str, Any] = {key: round(min(prev + GRASP_DEEPER_STEP_M, GRASP_DEEPER_MAX_M), 3)}
     if cons.get("grasp_target.realign"):
       corr["grasp_target.realign"] = True
     return out(
@@ -956,7 +960,7 @@ def _diagnose(s: dict[str, str]) -> dict[str, Any]:
       f"the gripper closed without holding the target; the grasp centre must go {way} "
       f"{corr[key]:.3f} m past the estimate",
       "replan",
-      "re-align the gripper and grasp deeper into the target",
+      "re-align the gripper deeper into the target, then grasp",
       corr,
     )
   if name == "align_gripper":

@@ -567,11 +567,15 @@ class ManipulationAPI:
     return _result(ok, reason, {**r.errors, "grasp_center_m": err}, self._now() - t0, data)
 
   # -- grasping ------------------------------------------------------------------------------------
-  def align_with_target(self, name: str = "target", height: float = 0.0, timeout: float = 90.0):
+  def align_with_target(
+    self, name: str = "target", height: float = 0.0, timeout: float = 90.0, depth: float = 0.0
+  ):
     """Puts the open gripper around the target named `name` (default "target"), ready for
     close_gripper: the vehicle moves next to the target and the arm brings the grasp centre to the
     target's estimated centre raised by `height` m (world up; 0..0.3; e.g. 0.1 hovers the gripper
-    above/beside it). Opens the gripper first. A standing target (axis near vertical) is taken from
+    above/beside it) and moved `depth` m further along the fingers' approach (-0.05..0.08; forward
+    from the side, down from above: "deeper into the target"; the vehicle's pose takes it, so the
+    arm's reach does not limit it). Opens the gripper first. A standing target (axis near vertical) is taken from
     the side with the arm in front of the hull; a lying one from above with the arm hanging down in
     front, the vehicle turned along the target's axis. The gripper stops short of it (side: 0.08 m
     behind it and 3 cm higher, keeping the gripper's body off the floor, then the arm moves in
@@ -586,9 +590,11 @@ class ManipulationAPI:
     ok when it ends within 1 cm of that goal. Result errors: grasp_center_m; data: mode ("side" |
     "top"), target_position (NED m), estimate_age_s (sim seconds since the estimate the goal
     followed was taken), gripper."""
-    _finite_args("align_with_target", height=height, timeout=timeout)
+    _finite_args("align_with_target", height=height, timeout=timeout, depth=depth)
     if not 0.0 <= height <= 0.3:
       raise _error("align_with_target: height must be within 0..0.3 m")
+    if not -0.05 <= depth <= 0.08:
+      raise _error("align_with_target: depth must be within -0.05..0.08 m")
     if not 0 < timeout <= 300.0:
       raise _error("align_with_target: timeout must be within 0..300 s")
     t0 = self._now()
@@ -624,10 +630,12 @@ class ManipulationAPI:
     # The goal's height above the estimated centre (world up): a side grasp keeps the gripper's
     # body off the floor (SIDE_GRASP_RISE).
     rise = height + (SIDE_GRASP_RISE if mode == "side" else 0.0)
-    goal_w = p + np.array([0.0, 0.0, -rise])
     rz = np.array(
       [[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]]
     )
+    # The goal's offset from the estimated centre (world): up by rise, `depth` along the approach.
+    offset = np.array([0.0, 0.0, -rise]) + depth * (rz @ np.asarray(app, np.float64))
+    goal_w = p + offset
     # Pre-grasp offset in the body frame: behind the target along the approach (side: the arm
     # moves in), or above it (top: the arm hangs straight down only when fully extended, so the
     # vehicle stops higher and descends).
@@ -721,7 +729,7 @@ class ManipulationAPI:
     def goal_body() -> np.ndarray:
       q = target_now()
       vp, vr = self._vehicle_pose()
-      return vr.T @ (q + np.array([0.0, 0.0, -rise]) - vp)
+      return vr.T @ (q + offset - vp)
 
     def pre_body() -> np.ndarray:
       return goal_body() + pre_frd
@@ -731,7 +739,7 @@ class ManipulationAPI:
       # where it is now (a lying target may have rolled since the first fit).
       q = target_now()
       if np.hypot(*(q[:2] - p[:2])) > ALIGN_TOLERANCE:
-        over = q + np.array([0.0, 0.0, -rise - TOP_PREGRASP]) - rz @ grasp_frd
+        over = q + offset + np.array([0.0, 0.0, -TOP_PREGRASP]) - rz @ grasp_frd
         # (Should it time out, the descent below still aims at the estimate read then.)
         self._post_vehicle(
           "align_with_target/over", {"goal": over.tolist()}, over, yaw, max(0.1, end - self._now())
@@ -740,7 +748,7 @@ class ManipulationAPI:
       gc, _ = self._grasp_center()
       q = target_now()
       _, vr = self._vehicle_pose()
-      low = q + np.array([0.0, 0.0, -rise]) - vr @ gc
+      low = q + offset - vr @ gc
       r = self._post_vehicle(
         "align_with_target/descend",
         {"goal": low.tolist()},

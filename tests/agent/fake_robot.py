@@ -5,9 +5,9 @@ motion costs sim time at its speed), one target on the floor, a gripper, two cam
 methods have the names, signatures and `Result` return values of the real robot API's primitives
 (robot/api.py, robot/manipulation.py), with docstrings, so the agent generates its API reference
 from this class exactly as it does from the real one. Knobs make outcomes deterministic:
-  grasp_needs_lower: a grasp holds only if the grasp centre was moved at least this far below the
-    target estimate (move_end_effector) since the last align_with_target (a stand-in for "closed
-    on nothing until the grasp goes deeper"),
+  grasp_needs_lower: a grasp holds only if the grasp centre went at least this far deeper than the
+    target estimate (align_with_target's depth, or a world-frame move_end_effector after it) (a
+    stand-in for "closed on nothing until the grasp goes deeper"),
   lose_target_after: the target becomes invisible after this many primitive calls,
   camera_fault_at: the front camera reports "fault" from this sim time on.
 `FakeContext` is the trial context the loop needs (instruction, observe, clock, pause/resume).
@@ -212,15 +212,16 @@ class FakeRobot:
     return Result(self.holding, "ok" if self.holding else "closed on nothing", {}, self._spend(2.0))
 
   def align_with_target(
-    self, name: str = "target", height: float = 0.0, timeout: float = 90.0
+    self, name: str = "target", height: float = 0.0, timeout: float = 90.0, depth: float = 0.0
   ) -> Result:
-    """Puts the open gripper around the target's estimated centre raised by `height` m.
-    data: target_position (NED m)."""
-    self._log("align_with_target", height=height)
+    """Puts the open gripper around the target's estimated centre raised by `height` m and
+    `depth` m deeper along the fingers' approach. data: target_position (NED m)."""
+    self._log("align_with_target", height=height, depth=depth)
     if not self._visible():
       return Result(False, "target not visible", {}, 0.0)
     self.pos = [self.target_pos[0] - 0.5, self.target_pos[1], self.target_pos[2]]
-    self.opening, self.holding, self.aligned, self.lowered = 0.05, False, True, -float(height)
+    self.opening, self.holding, self.aligned = 0.05, False, True
+    self.lowered = float(depth) - float(height)
     data = {"target_position": list(self.target_pos)}
     return Result(True, "ok", {}, self._spend(min(20.0, timeout)), data)
 

@@ -193,14 +193,14 @@ def test_memory_advice_and_constraints_reach_the_next_prompts():
   assert log["outcome"]["status"] == "plan_complete"
   failed = [s for s in log["steps"] if s["action"] == "grasp_target"][0]
   assert failed["diagnosis"]["cause"] == "closed_on_nothing"
-  assert failed["memory_record"]["correction"]["constraints"]["grasp_target.lower_m"] == 0.015
+  assert failed["memory_record"]["correction"]["constraints"]["align_gripper.depth"] == 0.015
   revise = client.of("policy")[1]
-  assert "grasp deeper" in _user(revise)["Memory advice"]
-  grasps = [m for m in client.of("coding") if _action_of(m) == "grasp_target"]
-  assert '"lower_m": 0.015' in _user(grasps[1])["Implementation constraints"]
-  # and the program really used it: the grasp centre went 1.5 cm below the estimate
-  moves = [a for n, a in robot.calls if n == "move_end_effector"]
-  assert moves and abs(moves[0]["z"] - (robot.target_pos[2] + 0.015)) < 1e-9
+  assert "deeper into the target" in _user(revise)["Memory advice"]
+  aligns = [m for m in client.of("coding") if _action_of(m) == "align_gripper"]
+  assert '"depth": 0.015' in _user(aligns[1])["Implementation constraints"]
+  # and the program really used it: the second alignment went 1.5 cm deeper
+  depths = [a.get("depth") for n, a in robot.calls if n == "align_with_target"]
+  assert depths[0] == 0.0 and depths[-1] == 0.015, depths
 
 
 def test_memory_makes_a_difference_where_corrections_must_accumulate():

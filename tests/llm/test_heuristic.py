@@ -181,11 +181,15 @@ def test_diagnosis_escalates_from_the_evidence():
   d = _diagnosis("grasp_target", _obs(axis=(1.0, 0.0, 0.0)), {})
   assert set(d) == {"cause", "diagnosis", "repair", "correction"}
   assert d["cause"] == "closed_on_nothing" and d["repair"] == "replan"
-  assert d["correction"]["constraints"] == {"grasp_target.lower_m": 0.015}
-  d2 = _diagnosis("grasp_target", _obs(axis=(1.0, 0.0, 0.0)), {"grasp_target.lower_m": 0.015})
-  assert d2["correction"]["constraints"] == {"grasp_target.lower_m": 0.03}
+  # The alignment takes the depth (along the fingers' approach), escalated from what was tried,
+  # up to GRASP_DEEPER_MAX_M.
+  assert d["correction"]["constraints"] == {"align_gripper.depth": 0.015}
+  d2 = _diagnosis("grasp_target", _obs(axis=(1.0, 0.0, 0.0)), {"align_gripper.depth": 0.015})
+  assert d2["correction"]["constraints"] == {"align_gripper.depth": 0.03}
+  top = _diagnosis("grasp_target", _obs(axis=(1.0, 0.0, 0.0)), {"align_gripper.depth": 0.06})
+  assert top["correction"]["constraints"] == {"align_gripper.depth": 0.06}
   standing = _diagnosis("grasp_target", _obs(axis=(0.0, 0.0, 1.0)), {})
-  assert standing["correction"]["constraints"] == {"grasp_target.forward_m": 0.015}
+  assert standing["correction"]["constraints"] == {"align_gripper.depth": 0.015}
   lost = _diagnosis("align_gripper", _obs(visible=False), {})
   assert lost["cause"] == "target_lost" and lost["repair"] == "replan"
   crash = _diagnosis("approach_target", _obs(), {}, status="error")
@@ -199,7 +203,7 @@ def test_an_unseen_target_after_a_grasp_or_a_lift_is_not_a_lost_target():
                        reason="closed on nothing: no object between the jaws")  # fmt: skip
   assert nothing["cause"] == "closed_on_nothing"
   # (the axis of the estimate before the grasp: a lying target, corrected downwards)
-  assert nothing["correction"]["constraints"] == {"grasp_target.lower_m": 0.015}
+  assert nothing["correction"]["constraints"] == {"align_gripper.depth": 0.015}
   # A slip: the target was between the pads, so no deeper grasp (it would put the target past
   # the pads' straight part); a re-align asked for before is kept.
   slip = _diagnosis("lift_target", _obs(visible=False, holding=False),
@@ -225,7 +229,7 @@ def test_a_grasp_on_nothing_says_which_way_its_correction_moves():
   assert "must go down 0.015 m" in lying["diagnosis"]
   assert "must go forward 0.015 m" in standing["diagnosis"]
   assert "must go along the fingers' approach 0.015 m" in blind["diagnosis"]
-  assert blind["correction"]["constraints"] == {"grasp_target.lower_m": 0.015}
+  assert blind["correction"]["constraints"] == {"align_gripper.depth": 0.015}
 
 
 def test_a_rise_that_loses_the_target_is_taken_back():

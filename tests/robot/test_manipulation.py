@@ -220,6 +220,44 @@ def test_gripper_state_gives_the_grasp_centre_between_the_pads(backend, manip_wo
   assert r.ok and np.linalg.norm(np.asarray(g["grasp_center_frd"]) - goal) < 0.012, (r, g)
 
 
+def test_align_depth_moves_the_vehicle_goal_along_the_approach(backend, manip_world):
+  """`depth` (a grasp that closed on nothing, corrected) moves the alignment's vehicle goal that
+  far along the fingers' approach: forward toward a standing target (the heading from the vehicle
+  to it), down onto a lying one. The motions are not run: the arm's post succeeds at once and the
+  vehicle's is recorded and refused, so only the goal's geometry is compared."""
+  from aquacap_mjx.robot.api import Result
+
+  with pytest.raises(api_lib.RobotAPIError, match="depth must be within"):
+    _api(backend, 0).align_with_target("target", depth=0.1)
+  done = Result(True, "ok", {}, 0.0, {})
+  for env, want_dir in ((0, "forward"), (1, "down")):
+    name = OBJECTS[ENVS[env][0]][0]
+    goals = {}
+    for depth in (0.0, 0.03):
+      api = _api(backend, env)
+      api.open_gripper = lambda *a, **k: done
+      api._post_arm = lambda *a, **k: done
+      posted = []
+
+      def vehicle(name, args, pos, *a, _posted=posted, **k):
+        _posted.append((name, np.asarray(pos, np.float64)))
+        return Result(False, "test: not moved", {}, 0.0, {})
+
+      api._post_vehicle = vehicle
+      r = api.align_with_target(name, depth=depth)
+      assert not r.ok and r.reason == "vehicle: test: not moved", r
+      goals[depth] = dict(posted)["align_with_target/vehicle"]
+    if want_dir == "forward":
+      d = _kinematics(manip_world, backend, env)
+      obj = frames.F @ d.xpos[manip_world.mj_model.body(name).id]
+      v = np.asarray(backend.state(env)["vehicle"][:3], np.float64)
+      yaw = math.atan2(obj[1] - v[1], obj[0] - v[0])
+      want = 0.03 * np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    else:
+      want = np.array([0.0, 0.0, 0.03])
+    np.testing.assert_allclose(goals[0.03] - goals[0.0], want, atol=1e-6)
+
+
 # -- full grasps -----------------------------------------------------------------------------------
 def _crossing(w: world.World, backend, env: int, name: str) -> float:
   """Where the object's axis crosses the finger pads, m along the approach from the pads' middle
