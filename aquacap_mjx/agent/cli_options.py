@@ -1,7 +1,7 @@
 """The LLM options of `aquacap trial` for the agent methods, and building a method from them.
 
 This module owns `add_llm_arguments` (--backend heuristic|openai|replay, --base-url, --record FILE,
---replay FILE, --observation perception|privileged) and `build_method`, which makes the ChatClient
+--replay FILE, --observation perception|privileged, --estimate-bias F,R,D) and `build_method`, which makes the ChatClient
 (the heuristic backend; the OpenAI-compatible client configured from AQUACAP_* variables with
 --base-url overriding; a ReplayClient that never calls out) and the method with the estimate
 source it wants. The trial command (eval/trial_cli.py) calls both; methods that take no LLM
@@ -31,6 +31,24 @@ def add_llm_arguments(p: argparse.ArgumentParser) -> None:
     default="perception",
     help="agent observations: AquaCap-Perception, or ground truth (development only; recorded)",
   )
+  g.add_argument(
+    "--estimate-bias",
+    type=_bias_arg,
+    default=None,
+    metavar="F,R,D",
+    help="fault injection: add this error (m; forward, right, down in the vehicle's heading "
+    "frame) to every perceived target position, as a miscalibrated camera would (recorded)",
+  )
+
+
+def _bias_arg(text: str) -> list[float]:
+  try:
+    out = [float(x) for x in text.split(",")]
+  except ValueError:
+    out = []
+  if len(out) != 3:
+    raise argparse.ArgumentTypeError(f"--estimate-bias needs three numbers F,R,D; got {text!r}")
+  return out
 
 
 def make_client(args: argparse.Namespace) -> tuple[Any, str]:
@@ -75,6 +93,10 @@ def build_method(name: str, args: argparse.Namespace) -> tuple[Any, Any]:
     kw["client"], kw["backend"] = make_client(args)
     if "observation" in params:
       kw["observation"] = getattr(args, "observation", "perception")
+  if getattr(args, "estimate_bias", None) is not None:
+    if "estimate_bias" not in params:
+      raise ValueError(f"method {name!r} takes no --estimate-bias")
+    kw["estimate_bias"] = args.estimate_bias
   method = factory(**kw)
   est = getattr(method, "estimates", None)
   return method, (est if est is not None else "privileged")

@@ -8,6 +8,9 @@ label the trial record carries: "heuristic" | "openai" | "replay") and `observat
   "perception"  AquaCap-Perception (geometric mode; VLM-only for the vlm-perception variant),
   "privileged"  ground-truth observations, for development only (every record says so: the trial
                 runner records estimate_source="privileged" and privileged=True).
+`estimate_bias` [forward, right, down] (m, each within +-ESTIMATE_BIAS_MAX_M) injects a fault: a
+constant error on every perceived target position, in the vehicle's heading frame, as a
+miscalibrated camera mount would give (perception only; the record's log.result says it).
 The agent's trial log (plan versions, steps with code, validation, results, observations,
 verification and memory records, LLM calls with role, model, latency and tokens) goes into the
 record's log under "agent".
@@ -16,6 +19,7 @@ record's log under "agent".
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
 from typing import Any
 
@@ -33,8 +37,11 @@ class TaskPerception:
 
   name = "perception"
 
-  def __init__(self, batch: Any, env: int, *, mode: str, vlm_client: Any = None) -> None:
+  def __init__(
+    self, batch: Any, env: int, *, mode: str, vlm_client: Any = None, bias_frd: Any = None
+  ) -> None:
     self.batch, self.env, self.mode, self.vlm_client = batch, env, mode, vlm_client
+    self.bias_frd = bias_frd
     self._inner: Any = None
     self._task_id: str | None = None
     self._lock = threading.Lock()
@@ -55,6 +62,7 @@ class TaskPerception:
           task,
           mode=self.mode,
           vlm_client=self.vlm_client,
+          bias_frd=self.bias_frd,
         )
         self._task_id = task.id
       self._inner.reset_noise(seed)
@@ -136,13 +144,32 @@ def _EnvPerception(*args: Any, **kw: Any) -> Any:  # noqa: N802 - a class built 
   return _env_perception_class()(*args, **kw)
 
 
-def perception_factory(mode: str = "geometric", vlm_client: Any = None):
+def perception_factory(mode: str = "geometric", vlm_client: Any = None, bias_frd: Any = None):
   """factory(batch, env) -> TaskPerception, for TrialBatch(estimates=...)."""
 
   def factory(batch: Any, env: int) -> TaskPerception:
-    return TaskPerception(batch, env, mode=mode, vlm_client=vlm_client)
+    return TaskPerception(batch, env, mode=mode, vlm_client=vlm_client, bias_frd=bias_frd)
 
   return factory
+
+
+ESTIMATE_BIAS_MAX_M = 0.2
+
+
+def _bias(value: Any) -> list[float] | None:
+  """estimate_bias checked: None, or three finite numbers within +-ESTIMATE_BIAS_MAX_M."""
+  if value is None:
+    return None
+  try:
+    out = [float(x) for x in value]
+  except (TypeError, ValueError):
+    out = []
+  if len(out) != 3 or not all(math.isfinite(x) and abs(x) <= ESTIMATE_BIAS_MAX_M for x in out):
+    raise ValueError(
+      f"estimate_bias must be [forward, right, down] in m, each within "
+      f"+-{ESTIMATE_BIAS_MAX_M}; got {value!r}"
+    )
+  return out
 
 
 def agent_method(
@@ -151,11 +178,15 @@ def agent_method(
   client: Any = None,
   backend: str | None = None,
   observation: str = "perception",
+  estimate_bias: Any = None,
   **budgets: Any,
 ):
   """The method(api, ctx) of one agent variant (see the module docstring)."""
   if observation not in OBSERVATIONS:
     raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
+  bias = _bias(estimate_bias)
+  if bias is not None and observation != "perception":
+    raise ValueError("estimate_bias applies to perception observations only")
   config = AgentConfig(variant, dataclasses.replace(prompts.budgets(), **budgets))
   if client is None:
     from aquacap_mjx.llm.heuristic import HeuristicClient
@@ -172,11 +203,14 @@ def agent_method(
     log["backend"] = label
     if hasattr(ctx, "log"):
       ctx.log["agent"] = log
-    return {
+    out = {
       "backend": label,
       "agent_status": log["outcome"].get("status"),
       "observation_source": log.get("observation_source"),
     }
+    if bias is not None:
+      out["estimate_bias_frd"] = bias
+    return out
 
   method.backend = label  # type: ignore[attr-defined]
   method.name = variant  # type: ignore[attr-defined]
@@ -184,7 +218,7 @@ def agent_method(
   if observation == "perception":
     mode = "vlm_only" if variant == "vlm-perception" else "geometric"
     vlm = client if variant == "vlm-perception" and backend not in (None, "heuristic") else None
-    method.estimates = perception_factory(mode, vlm)  # type: ignore[attr-defined]
+    method.estimates = perception_factory(mode, vlm, bias)  # type: ignore[attr-defined]
   else:
     method.estimates = None  # type: ignore[attr-defined]
   return method
@@ -192,9 +226,20 @@ def agent_method(
 
 def _factory(variant: str):
   def factory(
-    client: Any = None, backend: str | None = None, observation: str = "perception", **budgets
+    client: Any = None,
+    backend: str | None = None,
+    observation: str = "perception",
+    estimate_bias: Any = None,
+    **budgets,
   ):
-    return agent_method(variant, client=client, backend=backend, observation=observation, **budgets)
+    return agent_method(
+      variant,
+      client=client,
+      backend=backend,
+      observation=observation,
+      estimate_bias=estimate_bias,
+      **budgets,
+    )
 
   factory.__name__ = f"aquacap_{variant.replace('-', '_')}"
   return factory

@@ -35,6 +35,9 @@ def _label(run: dict[str, Any], path: Path, taken: set[str]) -> str:
   base = str(cfg.get("method") or path.name)
   if cfg.get("backend") not in (None, "heuristic"):
     base += f" ({cfg['backend']})"
+  mc = cfg.get("method_config") or {}
+  if mc:  # e.g. an injected fault: rows of one method under different configs must differ
+    base += " " + ", ".join(f"{k}={json.dumps(v)}" for k, v in sorted(mc.items()))
   label = base if base not in taken else f"{base} [{path.name}]"
   taken.add(label)
   return label

@@ -69,6 +69,7 @@ def summarize_run(
     "method": cfg.get("method"),
     "backend": cfg.get("backend"),
     "suite": cfg.get("suite"),
+    "method_config": dict(cfg.get("method_config") or {}),
     "config_hash": (run or {}).get("config_hash"),
     "expected_trials": len(expected) if expected is not None else len(records),
     "finished_trials": len(records),
@@ -117,6 +118,8 @@ def render_markdown(s: Mapping[str, Any], scenes: Mapping[str, str] | None = Non
   """summary.md from a summarize_run object."""
   title = f"# Evaluation: method {s['method']}, backend {s['backend']}, suite {s['suite']}"
   out = [title, ""]
+  if s.get("method_config"):  # e.g. a fault injection (estimate_bias): part of the run's identity
+    out += [f"Method config: `{json.dumps(s['method_config'], sort_keys=True)}`", ""]
   status = f"{s['finished_trials']} of {s['expected_trials']} trials finished" + (
     "" if s["complete"] else f" ({len(s['missing_trials'])} missing: the run is incomplete)"
   )

@@ -385,6 +385,9 @@ class PerceptionEstimates:
   the same world. task_or_spec: a suite TaskSpec (its instruction, configured L and d, scene), a
   TargetSpec, or an instruction string. mode: "geometric" | "vlm_only". vlm_client: ChatClient for
   VLM-prompted identification. models: per-env mjx.Model (task variation) or None (the world's).
+  bias_frd: a constant error (m) added to every reported target position, in the vehicle's
+  heading frame (forward, right, down: the yaw only), as a camera-to-body calibration error would
+  make it; for fault-injection runs (None: no bias). Range and bearing follow the biased position.
   """
 
   name = "perception"
@@ -399,6 +402,7 @@ class PerceptionEstimates:
     vlm_client: Any = None,
     models: Any = None,
     seed: int = 0,
+    bias_frd: Any = None,
   ):
     instruction = None
     scene_name = None
@@ -420,6 +424,7 @@ class PerceptionEstimates:
       landmarks=landmarks_for_scene(sc, scene_name or sc.name),
     )
     self.spec = spec
+    self.bias_frd = None if bias_frd is None else np.asarray(bias_frd, np.float64).reshape(3)
     self._key = jax.random.PRNGKey(seed)
     self._count = 0
     self._lock = threading.Lock()
@@ -496,6 +501,8 @@ class PerceptionEstimates:
       target = self._landmark_target(lms)
     else:
       target, _ = self.perception.target(f, vehicle=v, time_s=t, key=env)
+      if self.bias_frd is not None and target.get("position") is not None:
+        target = self._biased(target, v)
     opening = float(s.get("gripper_opening", 0.0))
     holding = False
     if self.spec.size is not None:
@@ -541,6 +548,16 @@ class PerceptionEstimates:
     n = jax.tree_util.tree_leaves(data)[0].shape[0]
     _, obs = self._batch_fn(data, jax.random.split(key, n), self.models)
     return pbatch.to_target_dicts(obs, self.spec)
+
+  def _biased(self, target: dict[str, Any], vehicle: np.ndarray) -> dict[str, Any]:
+    """The target field with bias_frd added to its position (heading frame), range and bearing
+    recomputed from the vehicle."""
+    yaw = _yaw_of_quat(vehicle[3:7])
+    c, s = math.cos(yaw), math.sin(yaw)
+    f, r, d = self.bias_frd
+    p = np.asarray(target["position"], np.float64) + np.array([c * f - s * r, s * f + c * r, d])
+    rng, brg = Perception._range_bearing(p, vehicle, None)
+    return {**target, "position": _round(p), "range_m": round(rng, 3), "bearing_deg": round(brg, 2)}
 
   def _landmark_target(self, lms: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """The "target" field of a navigation/inspection/scan/tracking task: its landmark's fields."""

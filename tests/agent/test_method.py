@@ -44,6 +44,27 @@ def test_perception_modes_and_privileged_development_mode():
     method.agent_method("fully")
 
 
+def test_an_estimate_bias_is_checked_and_reaches_the_estimate_source():
+  m = method.agent_method("no-memory", estimate_bias=[-0.03, 0, -0.03])
+  assert m.estimates(object(), 0).bias_frd == [-0.03, 0.0, -0.03]
+  assert method.agent_method("full").estimates(object(), 0).bias_frd is None
+  for bad in ([0.1, 0.0], [0.3, 0.0, 0.0], [float("nan"), 0, 0], "0.1,0,0", 5):
+    with pytest.raises(ValueError, match="estimate_bias must be"):
+      method.agent_method("full", estimate_bias=bad)
+  with pytest.raises(ValueError, match="perception observations only"):
+    method.agent_method("full", observation="privileged", estimate_bias=[0.01, 0, 0])
+  # The trial command's option: three numbers, and only for methods that take it.
+  p = argparse.ArgumentParser()
+  cli_options.add_llm_arguments(p)
+  assert p.parse_args(["--estimate-bias=-0.03,0,0.01"]).estimate_bias == [-0.03, 0.0, 0.01]
+  with pytest.raises(SystemExit):
+    p.parse_args(["--estimate-bias", "0.1,0"])
+  m, est = cli_options.build_method("full", _args(estimate_bias=[0.02, 0.0, 0.0]))
+  assert est(object(), 0).bias_frd == [0.02, 0.0, 0.0]
+  with pytest.raises(ValueError, match="takes no --estimate-bias"):
+    cli_options.build_method("expert", _args(estimate_bias=[0.02, 0.0, 0.0]))
+
+
 def test_client_options(tmp_path):
   c, label = cli_options.make_client(_args())
   assert isinstance(c, HeuristicClient) and label == "heuristic"

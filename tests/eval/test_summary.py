@@ -34,8 +34,10 @@ def _records(seed=0, n=40):
   return out
 
 
-def _write_run(d, recs, method="m"):
+def _write_run(d, recs, method="m", method_config=None):
   cfg = {"suite": "t", "method": method, "backend": "heuristic"}
+  if method_config:
+    cfg["method_config"] = method_config
   with store.RunStore(d).open(cfg, {}) as s:
     for r in recs:
       s.append(r)
@@ -124,6 +126,22 @@ def test_compare_table_iii_from_folders(tmp_path):
   assert "different trial sets" not in text
   with pytest.raises(store.StoreError, match="not an evaluation run"):
     compare.compare([tmp_path])
+
+
+def test_a_method_config_is_shown_in_the_summary_and_the_comparison(tmp_path):
+  # An injected fault (estimate_bias) is part of what a run is: its summary and its row say so.
+  recs = _records(5, n=3)
+  bias = {"estimate_bias": [-0.03, 0.0, -0.03]}
+  run = _write_run(tmp_path / "b", recs, "full", bias)
+  summary.write(tmp_path / "b", recs, run)
+  md = (tmp_path / "b" / "summary.md").read_text()
+  assert 'Method config: `{"estimate_bias": [-0.03, 0.0, -0.03]}`' in md
+  assert json.loads((tmp_path / "b" / "summary.json").read_text())["method_config"] == bias
+  run = _write_run(tmp_path / "a", recs, "full")
+  summary.write(tmp_path / "a", recs, run)
+  assert "Method config" not in (tmp_path / "a" / "summary.md").read_text()
+  text = compare.compare([tmp_path / "a", tmp_path / "b"])
+  assert "| full | " in text and "| full estimate_bias=[-0.03, 0.0, -0.03] | " in text
 
 
 def test_merge_parts_of_a_split_run(tmp_path):
