@@ -13,10 +13,10 @@ agent (llm/ sits below agent/ in the data flow), so it cannot read ground truth;
 section tells it which primitives exist and their parameters (it calls only those, with only
 parameters the reference lists). What it knows beyond the prompt is generic robotics sense written
 down here: a grasp is locate -> approach -> align -> grasp -> lift; a grasp that closed on nothing
-means the alignment was off, so re-align lower and slower; a lost target means search first.
+means the alignment was off, so re-align deeper into the target; a lost target means search first.
 
-Corrections are real parameter changes named after API parameters ("align_gripper.speed",
-"grasp_target.force"), escalated from the values the evidence shows (the program that ran and the
+Corrections are real parameter changes named after API parameters ("align_gripper.depth",
+"approach_target.standoff"), escalated from the values the evidence shows (the program that ran and the
 constraints it had), so Memory carrying them to later attempts changes what the next attempt does.
 
 Latency is reported as 0 s (a local function: nothing to charge to the trial clock) and token
