@@ -1,10 +1,10 @@
 """The LLM options of `aquacap trial` for the agent methods, and building a method from them.
 
 This module owns `add_llm_arguments` (--backend heuristic|openai|replay, --base-url, --record FILE,
---replay FILE, --observation perception|privileged, --estimate-bias F,R,D) and `build_method`, which makes the ChatClient
-(the heuristic backend; the OpenAI-compatible client configured from AQUACAP_* variables with
---base-url overriding; a ReplayClient that never calls out) and the method with the estimate
-source it wants. The trial command (eval/trial_cli.py) calls both; methods that take no LLM
+--replay FILE, --observation perception|privileged, --estimate-bias F,R,D) and `build_method`,
+which makes the ChatClient (the heuristic backend; the OpenAI-compatible client configured from
+AQUACAP_* variables with --base-url overriding; a ReplayClient that never calls out) and the
+method with the estimate source it wants. The trial command (eval/trial_cli.py) calls both; methods that take no LLM
 (the expert) get built without these options.
 """
 

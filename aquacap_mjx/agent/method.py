@@ -161,7 +161,7 @@ def _bias(value: Any) -> list[float] | None:
   if value is None:
     return None
   try:
-    out = [float(x) for x in value]
+    out = [] if isinstance(value, str | bytes) else [float(x) for x in value]
   except (TypeError, ValueError):
     out = []
   if len(out) != 3 or not all(math.isfinite(x) and abs(x) <= ESTIMATE_BIAS_MAX_M for x in out):

@@ -16,8 +16,9 @@ down here: a grasp is locate -> approach -> align -> grasp -> lift; a grasp that
 means the alignment was off, so re-align deeper into the target; a lost target means search first.
 
 Corrections are real parameter changes named after API parameters ("align_gripper.depth",
-"approach_target.standoff"), escalated from the values the evidence shows (the program that ran and the
-constraints it had), so Memory carrying them to later attempts changes what the next attempt does.
+"approach_target.standoff"), escalated from the values the evidence shows (the program that ran
+and the constraints it had), so Memory carrying them to later attempts changes what the next
+attempt does.
 
 Latency is reported as 0 s (a local function: nothing to charge to the trial clock) and token
 counts as None (nothing was tokenised).

@@ -575,9 +575,9 @@ class ManipulationAPI:
     target's estimated centre raised by `height` m (world up; 0..0.3; e.g. 0.1 hovers the gripper
     above/beside it) and moved `depth` m further along the fingers' approach (-0.05..0.08; forward
     from the side, down from above: "deeper into the target"; the vehicle's pose takes it, so the
-    arm's reach does not limit it). Opens the gripper first. A standing target (axis near vertical) is taken from
-    the side with the arm in front of the hull; a lying one from above with the arm hanging down in
-    front, the vehicle turned along the target's axis. The gripper stops short of it (side: 0.08 m
+    arm's reach does not limit it). Opens the gripper first. A standing target (axis near
+    vertical) is taken from the side with the arm in front of the hull; a lying one from above with
+    the arm hanging down in front, the vehicle turned along the target's axis. The gripper stops short of it (side: 0.08 m
     behind it and 3 cm higher, keeping the gripper's body off the floor, then the arm moves in
     along a straight line, re-reading the estimate at each 2 cm step; top: 0.16 m above it, where
     the wrist camera sees it, moves over where it is now, then the vehicle descends at 5 cm/s and
@@ -586,7 +586,8 @@ class ManipulationAPI:
     Uses the estimate source only (perception; ground truth only with the privileged source); a
     target not visible at the start is looked for, holding station, for up to 1 s before it fails
     ("target not visible").
-    The grasp centre (the pads' middle) ends on the target's centre, from the side 1 cm above it.
+    The grasp centre (the pads' middle) ends on the target's centre (from the side 1 cm above it),
+    moved by `depth`.
     ok when it ends within 1 cm of that goal. Result errors: grasp_center_m; data: mode ("side" |
     "top"), target_position (NED m), estimate_age_s (sim seconds since the estimate the goal
     followed was taken), gripper."""

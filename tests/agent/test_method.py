@@ -48,7 +48,7 @@ def test_an_estimate_bias_is_checked_and_reaches_the_estimate_source():
   m = method.agent_method("no-memory", estimate_bias=[-0.03, 0, -0.03])
   assert m.estimates(object(), 0).bias_frd == [-0.03, 0.0, -0.03]
   assert method.agent_method("full").estimates(object(), 0).bias_frd is None
-  for bad in ([0.1, 0.0], [0.3, 0.0, 0.0], [float("nan"), 0, 0], "0.1,0,0", 5):
+  for bad in ([0.1, 0.0], [0.3, 0.0, 0.0], [float("nan"), 0, 0], "0.1,0,0", "123", 5):
     with pytest.raises(ValueError, match="estimate_bias must be"):
       method.agent_method("full", estimate_bias=bad)
   with pytest.raises(ValueError, match="perception observations only"):
