@@ -577,12 +577,12 @@ class ManipulationAPI:
     from the side, down from above: "deeper into the target"; the vehicle's pose takes it, so the
     arm's reach does not limit it). Opens the gripper first. A standing target (axis near
     vertical) is taken from the side with the arm in front of the hull; a lying one from above with
-    the arm hanging down in front, the vehicle turned along the target's axis. The gripper stops short of it (side: 0.08 m
-    behind it and 3 cm higher, keeping the gripper's body off the floor, then the arm moves in
-    along a straight line, re-reading the estimate at each 2 cm step; top: 0.16 m above it, where
-    the wrist camera sees it, moves over where it is now, then the vehicle descends at 5 cm/s and
-    makes the last correction; a vehicle lower than that point rises to its depth first, so the
-    arm does not hang into the floor).
+    the arm hanging down in front, the vehicle turned along the target's axis. The gripper stops
+    short of it (side: 0.08 m behind it and 3 cm higher, keeping the gripper's body off the floor,
+    then the arm moves in along a straight line, re-reading the estimate at each 2 cm step; top:
+    0.16 m above it, where the wrist camera sees it, moves over where it is now, then the vehicle
+    descends at 5 cm/s and makes the last correction; a vehicle lower than that point rises to its
+    depth first, so the arm does not hang into the floor).
     Uses the estimate source only (perception; ground truth only with the privileged source); a
     target not visible at the start is looked for, holding station, for up to 1 s before it fails
     ("target not visible").
